@@ -1,0 +1,3 @@
+"""Autonomous controller and headless stand-in for the Udacity Search and Sample Return rover simulator."""
+
+__version__ = "0.1.0"

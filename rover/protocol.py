@@ -1,0 +1,247 @@
+"""The simulator's wire codec: telemetry parsing and command encoding, no I/O.
+
+The Unity simulator sends every value as a .NET "N4" string in the machine's culture
+(``99.6700``, ``99,6700``, ``1,234.5678``, ``-0.0000``) and silently drops any reply whose
+values are not strings it can parse, which stalls the rover for good. Everything that
+crosses the socket therefore goes through this module.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import math
+import re
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+IMAGE_SHAPE = (160, 320, 3)  # rows, cols, RGB
+MAX_ABS_VALUE = 1.0e6  # anything larger in telemetry is garbage, not a pose
+MAX_IMAGE_BYTES = 2_000_000
+
+TELEMETRY_FIELDS = (
+    "steering_angle", "throttle", "brake", "speed", "position", "pitch", "yaw", "roll",
+    "near_sample", "picking_up", "sample_count", "samples_x", "samples_y", "image",
+)
+
+
+class TelemetryError(ValueError):
+    """A telemetry message that cannot be used; ``field`` names the culprit."""
+
+    def __init__(self, field_name: str, reason: str):
+        super().__init__(f"telemetry field {field_name!r}: {reason}")
+        self.field = field_name
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One parsed telemetry message. Angles in degrees, positions in metres (world x, z)."""
+
+    steering_angle: float  # [deg] CCW positive, as echoed by the simulator
+    throttle: float
+    brake: float
+    speed: float  # [m/s] signed, 0 below 0.01
+    x: float  # [m] world x
+    y: float  # [m] world z (telemetry calls it y)
+    pitch: float  # [deg] 0..360, nose down small positive
+    yaw: float  # [deg] CCW from +x
+    roll: float  # [deg] 0..360
+    near_sample: bool
+    picking_up: bool
+    sample_count: int
+    samples_x: tuple[float, ...]
+    samples_y: tuple[float, ...]
+    image: np.ndarray = field(repr=False)  # (160, 320, 3) uint8 RGB
+    time: float | None = None  # [s] simulated clock, sent only by the headless simulator
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the controller tells the rover. ``pickup`` replaces the drive command."""
+
+    throttle: float = 0.0
+    brake: float = 0.0
+    steer: float = 0.0  # [deg] CCW positive, the simulator clamps to +-15
+    pickup: bool = False
+
+
+SAFE_COMMAND = Command(throttle=0.0, brake=1.0, steer=0.0)
+
+_DIGITS_ONLY = re.compile(r"[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?")
+
+
+def parse_number(text: str) -> float:
+    """Parse a .NET-formatted number in any culture; raise ValueError otherwise.
+
+    A single separator followed by exactly three digits is ambiguous (``1,234``); the
+    simulator writes N4 (four decimals), so such a lone separator is read as a group
+    separator only when another separator kind is present, else as the decimal point.
+    """
+    if not isinstance(text, str):
+        raise ValueError(f"expected a string, got {type(text).__name__}")
+    s = text.strip().replace("\u00a0", "").replace("\u2212", "-").replace(" ", "").replace("'", "")
+    if not s:
+        raise ValueError("empty number")
+    commas, dots = s.count(","), s.count(".")
+    if commas and dots:
+        decimal = "," if s.rfind(",") > s.rfind(".") else "."
+        group = "." if decimal == "," else ","
+        s = s.replace(group, "")
+        if s.count(decimal) > 1:
+            raise ValueError(f"malformed number {text!r}")
+        s = s.replace(",", ".")
+    elif commas > 1 or dots > 1:
+        sep = "," if commas > 1 else "."
+        s = s.replace(sep, "")
+    else:
+        s = s.replace(",", ".")
+    if not _DIGITS_ONLY.fullmatch(s):
+        raise ValueError(f"malformed number {text!r}")
+    value = float(s)
+    if not math.isfinite(value) or abs(value) > MAX_ABS_VALUE:
+        raise ValueError(f"number out of range {text!r}")
+    return value
+
+
+def format_n4(value: float, culture: str = "en") -> str:
+    """Format like .NET ``ToString("N4")``: group separators, four decimals."""
+    return _format_fixed(value, 4, culture)
+
+
+def format_n2(value: float, culture: str = "en") -> str:
+    """Format like .NET ``ToString("N2")``."""
+    return _format_fixed(value, 2, culture)
+
+
+def _format_fixed(value: float, decimals: int, culture: str) -> str:
+    text = f"{value:,.{decimals}f}"
+    if culture == "de":
+        text = text.replace(",", "\x00").replace(".", ",").replace("\x00", ".")
+    elif culture != "en":
+        raise ValueError(f"unknown culture {culture!r} (expected 'en' or 'de')")
+    return text
+
+
+def _number(data: dict, name: str) -> float:
+    if name not in data:
+        raise TelemetryError(name, "missing")
+    try:
+        return parse_number(data[name])
+    except ValueError as exc:
+        raise TelemetryError(name, str(exc)) from None
+
+
+def _flag(data: dict, name: str) -> bool:
+    value = _number(data, name)
+    if value not in (0.0, 1.0):
+        raise TelemetryError(name, f"expected 0 or 1, got {data[name]!r}")
+    return value == 1.0
+
+
+def _number_list(data: dict, name: str) -> tuple[float, ...]:
+    raw = data.get(name)
+    if not isinstance(raw, str):
+        raise TelemetryError(name, "missing" if raw is None else f"expected a string, got {type(raw).__name__}")
+    if not raw.strip():
+        return ()
+    parts = raw.split(";")
+    if len(parts) > 1000:
+        raise TelemetryError(name, "too many entries")
+    try:
+        return tuple(parse_number(p) for p in parts)
+    except ValueError as exc:
+        raise TelemetryError(name, str(exc)) from None
+
+
+def _position(data: dict) -> tuple[float, float]:
+    raw = data.get("position")
+    if not isinstance(raw, str):
+        raise TelemetryError("position", "missing" if raw is None else f"expected a string, got {type(raw).__name__}")
+    parts = raw.split(";")
+    if len(parts) != 2:
+        raise TelemetryError("position", f"expected 'x;z', got {raw[:40]!r}")
+    try:
+        return parse_number(parts[0]), parse_number(parts[1])
+    except ValueError as exc:
+        raise TelemetryError("position", str(exc)) from None
+
+
+def decode_image(text: object) -> np.ndarray:
+    """Decode the base64 JPEG of a telemetry ``image`` field into an RGB uint8 array."""
+    if not isinstance(text, str) or not text:
+        raise TelemetryError("image", "missing or empty")
+    if len(text) > MAX_IMAGE_BYTES * 4 // 3 + 4:
+        raise TelemetryError("image", "too large")
+    try:
+        raw = base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError):
+        raise TelemetryError("image", "invalid base64") from None
+    bgr = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise TelemetryError("image", "not a decodable JPEG")
+    if bgr.shape != IMAGE_SHAPE:
+        raise TelemetryError("image", f"expected 320x160, got {bgr.shape[1]}x{bgr.shape[0]}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def parse_telemetry(data: object) -> Telemetry:
+    """Turn a telemetry payload into a :class:`Telemetry`; raise TelemetryError naming the bad field."""
+    if not isinstance(data, dict):
+        raise TelemetryError("<payload>", f"expected an object, got {type(data).__name__}")
+    x, y = _position(data)
+    samples_x = _number_list(data, "samples_x")
+    samples_y = _number_list(data, "samples_y")
+    if len(samples_x) != len(samples_y):
+        raise TelemetryError("samples_y", f"{len(samples_y)} values for {len(samples_x)} samples_x")
+    sample_count = _number(data, "sample_count")
+    if sample_count != int(sample_count) or sample_count < 0:
+        raise TelemetryError("sample_count", f"expected a count, got {data['sample_count']!r}")
+    angles = {}
+    for name in ("pitch", "yaw", "roll"):
+        value = _number(data, name)
+        if not -360.0 <= value <= 720.0:
+            raise TelemetryError(name, f"angle out of range: {value}")
+        angles[name] = value % 360.0
+    clock = None
+    if "time" in data:
+        clock = _number(data, "time")
+        if clock < 0:
+            raise TelemetryError("time", f"negative clock {clock}")
+    return Telemetry(
+        steering_angle=_number(data, "steering_angle"),
+        throttle=_number(data, "throttle"),
+        brake=_number(data, "brake"),
+        speed=_number(data, "speed"),
+        x=x,
+        y=y,
+        near_sample=_flag(data, "near_sample"),
+        picking_up=_flag(data, "picking_up"),
+        sample_count=int(sample_count),
+        samples_x=samples_x,
+        samples_y=samples_y,
+        image=decode_image(data.get("image")),
+        time=clock,
+        **angles,
+    )
+
+
+def _command_number(value: float) -> str:
+    if not math.isfinite(value):
+        raise ValueError(f"refusing to send non-finite command value {value}")
+    return f"{value:.4f}"
+
+
+def encode_command(command: Command, inset1: str = "", inset2: str = "") -> tuple[str, dict[str, str]]:
+    """Return the (event, payload) the simulator accepts for ``command``; all values are strings."""
+    if command.pickup:
+        return "pickup", {}
+    return "data", {
+        "throttle": _command_number(command.throttle),
+        "brake": _command_number(command.brake),
+        "steering_angle": _command_number(command.steer),
+        "inset_image1": inset1,
+        "inset_image2": inset2,
+    }
