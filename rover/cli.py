@@ -20,7 +20,6 @@ SUBCOMMANDS = {
     "calibrate": ("rover.calibrate", "find the perspective source points in a grid image"),
     "sim": ("rover.simulator_cli", "run the headless simulator against a running controller"),
     "mission": ("rover.mission", "a whole autonomous run on the headless simulator, with a report"),
-    "bench": ("rover.bench", "speed benchmarks against a starter-style baseline"),
     "config": ("rover.config_cli", "show the effective configuration"),
 }
 
