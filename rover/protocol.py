@@ -106,6 +106,29 @@ def parse_number(text: str) -> float:
     return value
 
 
+_GENERAL_FORMAT = re.compile(r"[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?")
+
+
+def parse_general_number(text: str) -> float:
+    """Parse a .NET general-format float (``float.ToString()``) in any culture.
+
+    That is what training-mode recordings hold: ``0``, ``99.66999``, ``2.093137E-07``, or
+    with a decimal comma ``0,2``. It has no group separators, so a comma is always the
+    decimal point. Raise ValueError for anything else (empty, ``___.01``, NaN, infinity).
+    """
+    if not isinstance(text, str):
+        raise ValueError(f"expected a string, got {type(text).__name__}")
+    s = text.strip()
+    if not s:
+        raise ValueError("empty number")
+    if not _GENERAL_FORMAT.fullmatch(s):
+        raise ValueError(f"malformed number {text!r}")
+    value = float(s.replace(",", "."))
+    if not math.isfinite(value) or abs(value) > MAX_ABS_VALUE:
+        raise ValueError(f"number out of range {text!r}")
+    return value
+
+
 def format_n4(value: float, culture: str = "en") -> str:
     """Format like .NET ``ToString("N4")``: group separators, four decimals."""
     return _format_fixed(value, 4, culture)
