@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import binascii
 import math
+import numbers
 import re
 from dataclasses import dataclass, field
 
@@ -70,43 +71,50 @@ class Command:
 
 SAFE_COMMAND = Command(throttle=0.0, brake=1.0, steer=0.0)
 
-_DIGITS_ONLY = re.compile(r"[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?")
+MAX_NUMBER_LENGTH = 64  # characters; N4 of MAX_ABS_VALUE is 14
+# An integer part either plain or grouped in threes, then an optional decimal separator that
+# differs from the group separator. The plain form is tried first, so a lone separator is a
+# decimal point ("1,234" is 1.234); see parse_number.
+_CULTURE_NUMBER = re.compile(
+    r"(?P<sign>[+-]?)"
+    r"(?:(?P<plain>\d*)|(?P<grouped>\d{1,3}(?P<group>[,.'\u00a0\u202f ])\d{3}(?:(?P=group)\d{3})*))"
+    r"(?:(?!(?P=group))(?P<decimal>[.,])(?P<fraction>\d*))?"
+    r"(?P<exponent>[eE][+-]?\d+)?",
+    re.ASCII,
+)
 
 
 def parse_number(text: str) -> float:
-    """Parse a .NET-formatted number in any culture; raise ValueError otherwise.
+    """Parse a .NET-formatted number ("N4", "N2") in any culture; raise ValueError otherwise.
 
-    A single separator followed by exactly three digits is ambiguous (``1,234``); the
-    simulator writes N4 (four decimals), so such a lone separator is read as a group
-    separator only when another separator kind is present, else as the decimal point.
+    Accepts ``99.6700``, ``99,6700``, ``1,234.5678``, ``1.234,5678``, ``-0.0000``, and group
+    separators that are spaces or apostrophes. Groups must be well formed (``1,2,3`` is an
+    error). A lone separator is always the decimal point: ``1,234`` is 1.234, because N4
+    and N2 always write decimals, so an en-culture 1234 arrives as ``1,234.0000`` while a
+    de-culture 1.234 arrives as ``1,2340``. NaN, infinities and values beyond
+    MAX_ABS_VALUE are errors.
     """
     if not isinstance(text, str):
         raise ValueError(f"expected a string, got {type(text).__name__}")
-    s = text.strip().replace("\u00a0", "").replace("\u2212", "-").replace(" ", "").replace("'", "")
+    if len(text) > MAX_NUMBER_LENGTH:
+        raise ValueError(f"number too long ({len(text)} characters)")
+    s = text.strip().replace("\u2212", "-")
     if not s:
         raise ValueError("empty number")
-    commas, dots = s.count(","), s.count(".")
-    if commas and dots:
-        decimal = "," if s.rfind(",") > s.rfind(".") else "."
-        group = "." if decimal == "," else ","
-        s = s.replace(group, "")
-        if s.count(decimal) > 1:
-            raise ValueError(f"malformed number {text!r}")
-        s = s.replace(",", ".")
-    elif commas > 1 or dots > 1:
-        sep = "," if commas > 1 else "."
-        s = s.replace(sep, "")
-    else:
-        s = s.replace(",", ".")
-    if not _DIGITS_ONLY.fullmatch(s):
+    match = _CULTURE_NUMBER.fullmatch(s)
+    if match is None:
         raise ValueError(f"malformed number {text!r}")
-    value = float(s)
+    integer = match["plain"] if match["plain"] is not None else match["grouped"].replace(match["group"], "")
+    fraction = match["fraction"] or ""
+    if not integer and not fraction:
+        raise ValueError(f"malformed number {text!r}")
+    value = float(f"{match['sign']}{integer or '0'}.{fraction or '0'}{match['exponent'] or ''}")
     if not math.isfinite(value) or abs(value) > MAX_ABS_VALUE:
         raise ValueError(f"number out of range {text!r}")
     return value
 
 
-_GENERAL_FORMAT = re.compile(r"[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?")
+_GENERAL_FORMAT = re.compile(r"[+-]?(\d+([.,]\d*)?|[.,]\d+)([eE][+-]?\d+)?", re.ASCII)
 
 
 def parse_general_number(text: str) -> float:
@@ -202,6 +210,8 @@ def decode_image(text: object) -> np.ndarray:
         raw = base64.b64decode(text, validate=True)
     except (binascii.Error, ValueError):
         raise TelemetryError("image", "invalid base64") from None
+    if not raw.startswith(b"\xff\xd8"):
+        raise TelemetryError("image", "not a JPEG (no start-of-image marker)")
     bgr = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise TelemetryError("image", "not a decodable JPEG")
@@ -251,20 +261,31 @@ def parse_telemetry(data: object) -> Telemetry:
     )
 
 
-def _command_number(value: float) -> str:
-    if not math.isfinite(value):
-        raise ValueError(f"refusing to send non-finite command value {value}")
+def _command_number(name: str, value: float) -> str:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"command {name}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value) or abs(value) > MAX_ABS_VALUE:
+        raise ValueError(f"command {name}: refusing to send {value} (non-finite or beyond {MAX_ABS_VALUE:g})")
     return f"{value:.4f}"
 
 
 def encode_command(command: Command, inset1: str = "", inset2: str = "") -> tuple[str, dict[str, str]]:
-    """Return the (event, payload) the simulator accepts for ``command``; all values are strings."""
+    """Return the (event, payload) the simulator accepts for ``command``; all values are strings.
+
+    Raises ValueError instead of producing a reply the simulator would choke on (a
+    non-finite or huge number, a non-string inset); the caller then sends SAFE_COMMAND.
+    Insets are expected to come from base64.b64encode, so their content is not re-checked.
+    """
     if command.pickup:
         return "pickup", {}
+    for name, inset in (("inset_image1", inset1), ("inset_image2", inset2)):
+        if not isinstance(inset, str):
+            raise ValueError(f"command {name}: expected a base64 string, got {type(inset).__name__}")
     return "data", {
-        "throttle": _command_number(command.throttle),
-        "brake": _command_number(command.brake),
-        "steering_angle": _command_number(command.steer),
+        "throttle": _command_number("throttle", command.throttle),
+        "brake": _command_number("brake", command.brake),
+        "steering_angle": _command_number("steering_angle", command.steer),
         "inset_image1": inset1,
         "inset_image2": inset2,
     }
