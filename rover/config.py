@@ -182,8 +182,9 @@ def load_config(path: str | Path | None = None) -> Config:
 def _toml_value(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, str):  # TOML basic strings must escape quotes, backslashes and control characters
+        return '"' + "".join(f"\\u{ord(c):04x}" if c in '"\\\x7f' or (c < " " and c != "\t") else c
+                             for c in value) + '"'
     if isinstance(value, tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return repr(value)
