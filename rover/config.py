@@ -22,9 +22,9 @@ class ConfigError(ValueError):
 
 def _check_range(key: str, low: tuple, high: tuple) -> None:
     if any(lo > hi for lo, hi in zip(low, high)):
-        raise ConfigError(f"{key}: low {list(low)} exceeds high {list(high)}")
+        raise ConfigError(f"{key}_low {list(low)} exceeds {key}_high {list(high)} in some channel")
     if any(not 0 <= v <= 255 for v in (*low, *high)):
-        raise ConfigError(f"{key}: channel values must be within 0..255")
+        raise ConfigError(f"{key}_low/{key}_high: channel values must be within 0..255")
 
 
 def _require(condition: bool, message: str) -> None:

@@ -19,7 +19,8 @@ def test_shipped_defaults_round_trip_through_toml():
     ({"decision": {"max_sped": 1.0}}, "decision.max_sped"),
     ({"decision": {"max_speed": "fast"}}, "decision.max_speed"),
     ({"decision": {"max_speed": -1.0}}, "decision.max_speed"),
-    ({"perception": {"rock_low": [200, 0, 0], "rock_high": [100, 255, 255]}}, "perception.rock"),
+    ({"perception": {"rock_low": [200, 0, 0], "rock_high": [100, 255, 255]}}, "perception.rock_low"),
+    ({"perception": {"terrain_high": [255, 255, 256]}}, "perception.terrain_high"),
     ({"nonsense": {}}, "nonsense"),
 ])
 def test_bad_values_name_the_key(document, key):
@@ -60,7 +61,7 @@ def test_config_show_with_an_overlay_loads_back_equal(tmp_path):
     ("decision = 3\n", "decision"),                                           # a value instead of a table
     ("[decision]\nmax_speed = -1.0\n", "decision.max_speed"),                 # negative speed
     ("[decision]\nmax_speed = nan\n", "decision.max_speed"),                  # not finite
-    ("[perception]\nrock_low = [200, 0, 0]\nrock_high = [100, 255, 255]\n", "perception.rock"),  # low > high
+    ("[perception]\nrock_low = [200, 0, 0]\nrock_high = [100, 255, 255]\n", "perception.rock_low"),  # low > high
     ("[server]\nport = 70000\n", "server.port"),                               # impossible value
     ("[decision\nmax_speed = 1.0\n", "not valid TOML"),                        # invalid TOML
 ])
