@@ -6,6 +6,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from rover.protocol import Telemetry
 from rover.recording import (
@@ -188,3 +190,21 @@ def test_general_format_refuses_non_finite():
     with pytest.raises(ValueError, match="non-finite"):
         format_general(float("nan"))
 
+
+
+field_text = st.text(alphabet=st.characters(blacklist_characters=";\r\n"), max_size=12)
+
+
+@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(header=st.text(max_size=80), body=st.binary(max_size=300),
+       row=st.lists(field_text, min_size=10, max_size=10))
+def test_any_csv_content_reads_or_raises_recording_error(tmp_path_factory, header, body, row):
+    directory = tmp_path_factory.mktemp("fuzz")
+    (directory / "robot_log.csv").write_bytes(header.encode() + b"\n" + body)
+    try:
+        read_recording(directory)
+    except RecordingError:
+        pass
+    (directory / "robot_log.csv").write_text(";".join(COLUMNS) + "\n" + ";".join(row) + "\n")
+    recording = read_recording(directory)
+    assert recording.rows <= 1 and recording.frames == []  # no image exists, so nothing is usable
