@@ -192,19 +192,20 @@ def test_general_format_refuses_non_finite():
 
 
 
-field_text = st.text(alphabet=st.characters(blacklist_characters=";\r\n"), max_size=12)
+encodable = st.characters(blacklist_categories=("Cs",))  # no lone surrogates: a file holds encoded text
+field_text = st.text(alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters=";\r\n"), max_size=12)
 
 
 @settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(header=st.text(max_size=80), body=st.binary(max_size=300),
+@given(header=st.text(alphabet=encodable, max_size=80), body=st.binary(max_size=300),
        row=st.lists(field_text, min_size=10, max_size=10))
 def test_any_csv_content_reads_or_raises_recording_error(tmp_path_factory, header, body, row):
     directory = tmp_path_factory.mktemp("fuzz")
-    (directory / "robot_log.csv").write_bytes(header.encode() + b"\n" + body)
+    (directory / "robot_log.csv").write_bytes(header.encode("utf-8") + b"\n" + body)
     try:
         read_recording(directory)
     except RecordingError:
         pass
-    (directory / "robot_log.csv").write_text(";".join(COLUMNS) + "\n" + ";".join(row) + "\n")
+    (directory / "robot_log.csv").write_bytes((";".join(COLUMNS) + "\n" + ";".join(row) + "\n").encode("utf-8"))
     recording = read_recording(directory)
     assert recording.rows <= 1 and recording.frames == []  # no image exists, so nothing is usable
