@@ -74,21 +74,97 @@ class MappingConfig:
 
 @dataclass(frozen=True)
 class DecisionConfig:
-    throttle: float = 0.2  # throttle while accelerating
+    # Pedals and speed.
+    throttle: float = 1.0  # largest forward throttle
+    throttle_gain: float = 1.0  # throttle per m/s below the target speed
     brake: float = 10.0  # brake applied to stop
-    max_speed: float = 2.0  # [m/s]
-    stop_forward: int = 50  # navigable pixels below which the rover stops
-    go_forward: int = 500  # navigable pixels above which it drives again
-    beam_width: float = 10.0  # [deg] narrowest navigable region worth steering into
-    blocked_time: float = 10.0  # [s] at speed < 0.05 with throttle before "blocked"
+    brake_gain: float = 2.0  # brake per m/s above the target speed
+    max_speed: float = 4.0  # [m/s] target on open stretches
+    creep_speed: float = 0.5  # [m/s] slowest driving target
+    decel: float = 1.5  # [m/s^2] deceleration the speed limit from clearance plans for
+    stop_distance: float = 1.5  # [m] clearance ahead at which the speed limit reaches creep speed
+    turn_slowdown: float = 0.5  # share of the target speed removed at full steer
+    stop_speed: float = 0.2  # [m/s] counts as stopped (turning in place needs < 0.316)
+    # Beams over close-range navigable pixels (no_obstacle_ahead).
+    near_range: float = 3.0  # [m] outer radius of the ring the beams look at
+    ring_depth: float = 1.0  # [m] depth of that ring
+    beam_width: float = 20.0  # [deg] narrowest navigable region worth steering into
+    go_beam_width: float = 30.0  # [deg] region straight ahead needed to drive on after a stop
+    bin_width: float = 2.0  # [deg] angular resolution of the beams
+    bin_fill: float = 0.4  # share of an open bin's expected pixels that makes it navigable
+    pixel_density: float = 100.0  # [px/m^2] navigable pixels per square metre of open ground
+    corridor_half_width: float = 0.7  # [m] half width of the lane the clearance ahead is measured in
+    # Blocked detection and recovery.
+    blocked_time: float = 3.0  # [s] throttle requested with < blocked_distance progress before "blocked"
+    blocked_distance: float = 0.3  # [m]
+    stop_turn_steer: float = -15.0  # [deg] turn-in-place direction from stop (right keeps the wall left)
+    stop_turn_timeout: float = 9.0  # [s] turning in place without finding a way before "blocked"
+    reverse_throttle: float = 0.6  # throttle magnitude when backing up
+    recovery_reverse: tuple[float, ...] = (1.0, 1.5, 2.5)  # [s] back-up time per escalation level
+    recovery_turn: tuple[float, ...] = (1.5, 2.0, 4.0)  # [s] turn-in-place time per level
+    recovery_steer: tuple[float, ...] = (-15.0, 15.0, -15.0)  # [deg] turn direction per level
+    recovery_window: float = 20.0  # [s] a new block this soon after the last recovery escalates
+    # Samples.
+    rock_range: float = 10.0  # [m] rocks seen farther away are ignored
+    approach_speed: float = 1.2  # [m/s] fastest approach to a rock
+    approach_gain: float = 0.6  # [1/s] approach speed per metre of remaining distance
+    approach_turn_angle: float = 30.0  # [deg] bearing beyond which the rover turns in place toward a rock
+    approach_timeout: float = 30.0  # [s] give a rock up after this long
+    rock_lost_time: float = 4.0  # [s] unseen this long, the rock is dropped
+    rock_ignore_time: float = 60.0  # [s] a given-up rock is ignored this long
+    rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
+    pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
+    # Exploration and paths on the rover's own map.
+    stagnation_time: float = 8.0  # [s] without min_new_cells new known cells before seeking a frontier
+    min_new_cells: int = 10  # [cells]
+    frontier_retry: float = 10.0  # [s] crawl this long after a search that found no frontier
+    frontier_min_cells: int = 3  # [cells] smallest frontier cluster worth a visit
+    explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
+    wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
+    wall_weight: float = 6.0  # extra cost of a cell next to a wall
+    lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
+    arrive_radius: float = 1.5  # [m] a path goal this close is reached
+    replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
+    goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
+    path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
+    path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
+    home_radius: float = 2.0  # [m] stop this close to the start
+    return_by: float = 1.0e9  # [s] mission time after which the rover heads home regardless
 
     def __post_init__(self):
-        _require(self.max_speed > 0, f"decision.max_speed must be positive, got {self.max_speed}")
-        _require(self.throttle >= 0, "decision.throttle must not be negative")
-        _require(self.brake >= 0, "decision.brake must not be negative")
-        _require(self.stop_forward <= self.go_forward, "decision.stop_forward exceeds decision.go_forward")
-        _require(self.beam_width > 0, "decision.beam_width must be positive")
-        _require(self.blocked_time > 0, "decision.blocked_time must be positive")
+        positive = ("throttle", "max_speed", "creep_speed", "decel", "stop_speed", "near_range", "ring_depth",
+                    "beam_width", "go_beam_width", "bin_width", "pixel_density", "corridor_half_width",
+                    "blocked_time", "blocked_distance", "stop_turn_timeout", "reverse_throttle",
+                    "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
+                    "rock_lost_time", "rock_merge_radius", "pickup_retry", "stagnation_time", "frontier_retry",
+                    "wall_margin", "lookahead", "arrive_radius", "replan_interval", "goal_timeout",
+                    "home_radius", "return_by")
+        for name in positive:
+            value = getattr(self, name)
+            _require(value > 0, f"decision.{name} must be positive, got {value}")
+        for name in ("throttle_gain", "brake", "brake_gain", "stop_distance", "rock_ignore_time", "wall_weight",
+                     "explored_radius"):
+            _require(getattr(self, name) >= 0, f"decision.{name} must not be negative")
+        _require(0 <= self.turn_slowdown < 1, "decision.turn_slowdown must be within [0, 1)")
+        _require(0 < self.bin_fill <= 1, "decision.bin_fill must be within (0, 1]")
+        _require(self.creep_speed <= self.max_speed, "decision.creep_speed exceeds decision.max_speed")
+        _require(self.approach_speed <= self.max_speed, "decision.approach_speed exceeds decision.max_speed")
+        _require(self.ring_depth < self.near_range, "decision.ring_depth must be below decision.near_range")
+        _require(self.beam_width <= self.go_beam_width, "decision.beam_width exceeds decision.go_beam_width")
+        _require(self.bin_width <= self.beam_width, "decision.bin_width exceeds decision.beam_width")
+        _require(self.stop_speed < 0.316, "decision.stop_speed must be below 0.316 m/s, or turning in place "
+                                          "never starts")
+        _require(abs(self.stop_turn_steer) > 0, "decision.stop_turn_steer must not be 0")
+        levels = {len(self.recovery_reverse), len(self.recovery_turn), len(self.recovery_steer)}
+        _require(len(levels) == 1 and self.recovery_reverse,
+                 "decision.recovery_reverse, recovery_turn and recovery_steer need the same non-zero length")
+        _require(all(v >= 0 for v in (*self.recovery_reverse, *self.recovery_turn)),
+                 "decision.recovery_reverse / recovery_turn must not be negative")
+        _require(all(v != 0 for v in self.recovery_steer), "decision.recovery_steer entries must not be 0")
+        _require(self.min_new_cells >= 1, "decision.min_new_cells must be at least 1")
+        _require(self.frontier_min_cells >= 1, "decision.frontier_min_cells must be at least 1")
+        _require(self.path_turn_done < self.path_turn_angle,
+                 "decision.path_turn_done must be below decision.path_turn_angle")
 
 
 @dataclass(frozen=True)

@@ -69,7 +69,7 @@ class Controller:
         pose = Pose(telemetry.x, telemetry.y, telemetry.yaw, telemetry.pitch, telemetry.roll)
         perception = self.perceiver.perceive(telemetry.image, pose)
         state.worldmap.add(perception)
-        command = decision.decide(state.navigation, telemetry, perception, self.config.decision, now)
+        command = decision.decide(state, telemetry, perception, self.config.decision, now)
         command = guard_pickup(command, telemetry)
         inset1, inset2 = supporting_functions.create_output_images(state.worldmap.image(), perception.vision_image)
         return encode_command(command, inset1, inset2)

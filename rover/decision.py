@@ -1,32 +1,571 @@
-"""Perception + rover state -> one command: the forward / stop / blocked state machine."""
+"""Perception + rover state -> one command: the seed's forward / stop / blocked state machine, grown up.
+
+The seed writeup's design is kept: the rover drives ``forward`` while the close-range beams
+show a way ahead, steering at the middle of the leftmost navigable region (so it crawls
+along the wall on its left, depth first through the canyons), ``stop``s and turns in place
+when the way closes, and counts as ``blocked`` when it asks for throttle but does not move.
+Added to it, each one small mode function picked from :data:`MODES`:
+
+* ``blocked`` is an escalating recovery (back up, turn one side, then the other, longer)
+  with fixed durations, so the seed's endless blocked <-> stop loop cannot happen;
+* ``approach`` / ``pickup``: drive to a seen rock, stop when ``near_sample``, pick it up
+  (only when near and stopped: the simulator freezes otherwise), wait, resume;
+* ``goto``: when crawling stops finding new ground, drive a planned path (rover's own map,
+  wall margin) to the nearest frontier; ``home``: back to the start at the end; ``done``.
+
+Only telemetry and the rover's own map are used, never the ground truth, so the same code
+drives the real simulator. The clock is the mission clock passed in as ``now``.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from rover import planning
 from rover.config import DecisionConfig
-from rover.perception import Perception
+from rover.perception import Perception, WorldMap
 from rover.protocol import Command, Telemetry
+
+if TYPE_CHECKING:
+    from rover.state import RoverState
+
+MAX_STEER = 15.0  # [deg] the simulator clamps steering here
+ARM_REACH = 0.84  # [m] near_sample's capsule centre ahead of the rover origin (sim-facts section 3)
+MIN_THROTTLE = 0.02  # keeps motor input on while driving, so a slow rover never starts turning in place
+
+
+class Mode(Enum):
+    FORWARD = "forward"
+    STOP = "stop"
+    BLOCKED = "blocked"
+    APPROACH = "approach"
+    PICKUP = "pickup"
+    GOTO = "goto"
+    HOME = "home"
+    DONE = "done"
+
+
+DRIVING = (Mode.FORWARD, Mode.APPROACH, Mode.GOTO, Mode.HOME)  # watched for being blocked
+ROCK_HUNTING = (Mode.FORWARD, Mode.STOP, Mode.GOTO)  # a seen rock interrupts these
 
 
 @dataclass
 class NavigationMemory:
-    """What the decision step remembers between frames."""
+    """What the decision step remembers between frames (lives in RoverState.navigation)."""
 
-    mode: str = "forward"
+    mode: Mode = Mode.FORWARD
+    mode_since: float = 0.0  # [s]
+    phase: str = ""  # sub-step within stop / blocked / pickup / goto
+    phase_since: float = 0.0  # [s]
+    resume: Mode = Mode.FORWARD  # mode to return to after a recovery or a pickup
+    visited: np.ndarray | None = None  # bool [y, x] cells the rover has driven over
+    known_cells: int = 0
+    gain_anchor: int = 0  # known-cell count at the last burst of new ground
+    last_gain_time: float = 0.0  # [s]
+    next_frontier_search: float = 0.0  # [s]
+    progress_xy: tuple[float, float] | None = None  # where the blocked watchdog last saw progress
+    progress_time: float = 0.0  # [s]
+    recovery_level: int = -1
+    recovery_end: float = -math.inf  # [s]
+    rock: tuple[float, float] | None = None  # [m] world position of the rock being approached
+    rock_seen: float = 0.0  # [s]
+    rock_ignored: list[tuple[float, float, float]] = field(default_factory=list)  # x, y [m], until [s]
+    collected: list[tuple[float, float]] = field(default_factory=list)  # [m] where pickups finished
+    pickup_sent: float = -math.inf  # [s]
+    path: np.ndarray | None = None  # (N, 2) [m] cell centres
+    path_index: int = 0
+    goal: tuple[int, int] | None = None  # cell
+    goal_since: float = 0.0  # [s]
+    planned_at: float = -math.inf  # [s]
+    finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
+
+    def enter(self, mode: Mode, now: float, phase: str = "") -> None:
+        self.mode, self.mode_since = mode, now
+        self.set_phase(phase, now)
+
+    def set_phase(self, phase: str, now: float) -> None:
+        self.phase, self.phase_since = phase, now
 
 
-def decide(memory: NavigationMemory, telemetry: Telemetry, perception: Perception,
-           config: DecisionConfig, now: float) -> Command:
-    """Pick the command for this frame; updates ``memory`` in place."""
-    if telemetry.picking_up:
-        return Command(brake=config.brake)
-    if perception.nav_angles.size < config.stop_forward:
-        memory.mode = "stop"
-        return Command(brake=config.brake) if abs(telemetry.speed) > 0.2 else Command(steer=-15.0)
-    memory.mode = "forward"
-    steer = float(np.clip(np.degrees(np.mean(perception.nav_angles)), -15, 15))
-    throttle = config.throttle if telemetry.speed < config.max_speed else 0.0
+@dataclass(frozen=True)
+class Situation:
+    """One frame as the mode functions see it, with the beams computed once."""
+
+    telemetry: Telemetry
+    perception: Perception
+    config: DecisionConfig
+    now: float  # [s] mission clock
+    worldmap: WorldMap
+    start: tuple[float, float]  # [m]
+    samples_left: int
+    open_ahead: bool
+    regions: list[tuple[float, float]]  # [rad] navigable (low, high), right to left
+    clearance: float  # [m] free lane straight ahead
+
+    @property
+    def position(self) -> tuple[float, float]:
+        return self.telemetry.x, self.telemetry.y
+
+
+# ---------------------------------------------------------------- beams and steering (pure)
+
+def no_obstacle_ahead(dist: np.ndarray, angles: np.ndarray, thresh: float, angle_thresh: float, *,
+                      ring_depth: float = 1.0, bin_width: float = math.radians(2.0), fill: float = 0.4,
+                      density: float = 100.0) -> tuple[bool, list[tuple[float, float]]]:
+    """Is the way straight ahead open, and which angular regions are navigable at close range?
+
+    Looks only at navigable pixels in the ring ``thresh - ring_depth <= dist <= thresh`` [m]:
+    walls and boulders hide the ground behind them, so a direction is navigable when its
+    angular bin holds at least ``fill`` of the pixels open ground would give there
+    (``density`` px/m^2). Regions are runs of navigable bins at least ``angle_thresh`` [rad]
+    wide, as (low, high) angles [rad, left positive] from right to left. The way ahead is
+    open when a region reaches at least ``angle_thresh / 2`` to both sides of straight ahead.
+    """
+    inner = thresh - ring_depth
+    near = (dist >= inner) & (dist <= thresh)
+    n_bins = int(math.ceil(math.pi / bin_width))
+    edges_low = -math.pi / 2
+    index = np.floor((angles[near] - edges_low) / bin_width).astype(np.int64)
+    index = index[(index >= 0) & (index < n_bins)]
+    counts = np.bincount(index, minlength=n_bins)
+    # Pixels sit on a 0.1 m grid, coarser than a bin at this range: judge each bin with its neighbours.
+    counts = np.convolve(counts, np.ones(3), mode="same")
+    expected = 3.0 * density * bin_width * (thresh ** 2 - inner ** 2) / 2.0
+    navigable = counts >= fill * expected
+    regions = []
+    padded = np.concatenate(([False], navigable, [False]))
+    changes = np.flatnonzero(padded[1:] != padded[:-1])
+    for first, stop in zip(changes[::2], changes[1::2]):
+        low, high = edges_low + first * bin_width, edges_low + stop * bin_width
+        if high - low >= angle_thresh - 1e-9:
+            regions.append((float(low), float(high)))
+    half = angle_thresh / 2.0
+    is_open = any(low <= -half and high >= half for low, high in regions)
+    return is_open, regions
+
+
+def get_steer_angle(regions: list[tuple[float, float]]) -> float:
+    """[deg] The middle of the leftmost region, within the simulator's +-15 deg (0 without regions)."""
+    if not regions:
+        return 0.0
+    low, high = max(regions, key=lambda region: region[1])
+    return float(np.clip(math.degrees((low + high) / 2.0), -MAX_STEER, MAX_STEER))
+
+
+def forward_clearance(dist: np.ndarray, angles: np.ndarray, half_width: float, *, step: float = 0.5,
+                      fill: float = 0.4, density: float = 100.0, max_range: float = 20.0) -> float:
+    """[m] How far the navigable lane ``2 * half_width`` wide reaches straight ahead.
+
+    The lane is cut into ``step`` [m] slices; the clearance ends at the first slice with
+    less than ``fill`` of open ground's pixels after the first filled one (the camera does
+    not see the ground right in front of the wheels). 0 when no slice is filled.
+    """
+    forward = dist * np.cos(angles)
+    lateral = dist * np.sin(angles)
+    lane = (np.abs(lateral) <= half_width) & (forward > 0) & (forward < max_range)
+    counts = np.bincount((forward[lane] / step).astype(np.int64), minlength=int(max_range / step) + 1)
+    filled = counts >= fill * density * step * 2.0 * half_width
+    if not filled.any():
+        return 0.0
+    first = int(np.argmax(filled))
+    gaps = np.flatnonzero(~filled[first:])
+    return float((first + (gaps[0] if gaps.size else filled.size - first)) * step)
+
+
+def target_speed(config: DecisionConfig, clearance: float, steer: float) -> float:
+    """[m/s] Fast when the lane ahead is long and straight, slow near walls and in turns."""
+    room = max(clearance - config.stop_distance, 0.0)
+    speed = min(config.max_speed, math.sqrt(2.0 * config.decel * room))
+    speed *= 1.0 - config.turn_slowdown * min(abs(steer) / MAX_STEER, 1.0)
+    return max(speed, config.creep_speed)
+
+
+def drive(config: DecisionConfig, speed: float, steer: float, target: float) -> Command:
+    """Throttle or brake toward ``target`` [m/s]; never all pedals off (that would turn in place)."""
+    steer = float(np.clip(steer, -MAX_STEER, MAX_STEER))
+    if speed > target + 0.3:
+        return Command(brake=min(config.brake, config.brake_gain * (speed - target)), steer=steer)
+    throttle = float(np.clip(config.throttle_gain * (target - speed), MIN_THROTTLE, config.throttle))
     return Command(throttle=throttle, steer=steer)
+
+
+def turn_in_place(steer: float) -> Command:
+    """Throttle and brake exactly 0 with full steer: the simulator spins the rover at 45 deg/s."""
+    return Command(steer=math.copysign(MAX_STEER, steer))
+
+
+def heading_error(position: tuple[float, float], yaw: float, point) -> float:
+    """[deg] Bearing of ``point`` relative to the heading ``yaw`` [deg], in (-180, 180], left positive."""
+    bearing = math.degrees(math.atan2(point[1] - position[1], point[0] - position[0]))
+    return (bearing - yaw + 180.0) % 360.0 - 180.0
+
+
+def own_map(worldmap: WorldMap) -> tuple[np.ndarray, np.ndarray]:
+    """(navigable, known) boolean grids of the rover's own map, as the metrics count navigable."""
+    evidence = worldmap.evidence
+    nav, obs = evidence[..., 2], evidence[..., 0]
+    return (nav > 0) & (nav >= obs), (nav > 0) | (obs > 0)
+
+
+# ---------------------------------------------------------------- the state machine
+
+def decide(state: "RoverState", telemetry: Telemetry, perception: Perception, config: DecisionConfig,
+           now: float) -> Command:
+    """Pick the command for this frame; updates ``state.navigation`` in place."""
+    memory = state.navigation
+    is_open, regions = no_obstacle_ahead(
+        perception.nav_dists, perception.nav_angles, config.near_range, math.radians(config.beam_width),
+        ring_depth=config.ring_depth, bin_width=math.radians(config.bin_width), fill=config.bin_fill,
+        density=config.pixel_density)
+    situation = Situation(
+        telemetry=telemetry, perception=perception, config=config, now=now, worldmap=state.worldmap,
+        start=state.start or (telemetry.x, telemetry.y), samples_left=telemetry.sample_count,
+        open_ahead=is_open, regions=regions,
+        clearance=forward_clearance(perception.nav_dists, perception.nav_angles, config.corridor_half_width,
+                                    fill=config.bin_fill, density=config.pixel_density))
+    _remember_ground(memory, situation)
+    _interrupt(memory, situation)
+    command = MODES[memory.mode](memory, situation)
+    _watch_progress(memory, situation, command)
+    return command
+
+
+def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
+    """Mark the rover's cell visited and note when the map last grew."""
+    size = s.worldmap.size
+    if memory.visited is None or memory.visited.shape != (size, size):
+        memory.visited = np.zeros((size, size), bool)
+        memory.last_gain_time = s.now
+    x, y = int(s.telemetry.x), int(s.telemetry.y)
+    if 0 <= x < size and 0 <= y < size:
+        memory.visited[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] = True
+    evidence = s.worldmap.evidence
+    memory.known_cells = int(np.count_nonzero(evidence[..., 0] + evidence[..., 2]))
+    if memory.known_cells >= memory.gain_anchor + s.config.min_new_cells:
+        memory.gain_anchor = memory.known_cells
+        memory.last_gain_time = s.now
+
+
+def _interrupt(memory: NavigationMemory, s: Situation) -> None:
+    """Events that override the current mode: a pickup under way, a sample in reach, a rock in view."""
+    t = s.telemetry
+    if t.picking_up and memory.mode is not Mode.PICKUP:
+        _leave_for(memory, Mode.PICKUP, s.now, "lifting")
+    elif t.near_sample and s.samples_left > 0 and memory.mode not in (Mode.PICKUP, Mode.DONE):
+        _leave_for(memory, Mode.PICKUP, s.now, "stopping")
+    elif memory.mode in ROCK_HUNTING and s.samples_left > 0:
+        rock = _rock_in_view(memory, s)
+        if rock is not None:
+            memory.rock, memory.rock_seen = rock, s.now
+            _leave_for(memory, Mode.APPROACH, s.now)
+
+
+def _leave_for(memory: NavigationMemory, mode: Mode, now: float, phase: str = "") -> None:
+    """Switch to an errand (approach, pickup, recovery) that returns to the current travel mode."""
+    if memory.mode in (Mode.FORWARD, Mode.GOTO, Mode.HOME):
+        memory.resume = memory.mode
+    elif memory.mode is Mode.STOP:
+        memory.resume = Mode.FORWARD
+    memory.enter(mode, now, phase)
+
+
+def _resume(memory: NavigationMemory, s: Situation) -> Command:
+    mode = memory.resume
+    memory.enter(mode, s.now)
+    memory.planned_at = -math.inf  # the map moved on while away: re-plan any path first
+    memory.progress_xy = None
+    return MODES[mode](memory, s)
+
+
+def _rock_in_view(memory: NavigationMemory, s: Situation) -> tuple[float, float] | None:
+    """World position [m] of the nearest visible rock worth approaching, if any."""
+    p = s.perception
+    if p.rock_dist is None or p.rock_angle is None or p.rock_dist > s.config.rock_range:
+        return None
+    heading = math.radians(s.telemetry.yaw) + p.rock_angle
+    rock = (s.telemetry.x + p.rock_dist * math.cos(heading), s.telemetry.y + p.rock_dist * math.sin(heading))
+    radius = s.config.rock_merge_radius
+    memory.rock_ignored = [entry for entry in memory.rock_ignored if entry[2] > s.now]
+    skip = [(x, y) for x, y, _ in memory.rock_ignored] + memory.collected
+    if any(math.hypot(rock[0] - x, rock[1] - y) < radius for x, y in skip):
+        return None
+    return rock
+
+
+def _watch_progress(memory: NavigationMemory, s: Situation, command: Command) -> None:
+    """Blocked = throttle requested while moving less than blocked_distance for blocked_time.
+
+    The seed's rule (speed < 0.05 m/s for 10 s) generalised to progress over the ground, so
+    sliding along a wall at a crawl counts too.
+    """
+    here = s.position
+    if command.throttle <= 0 or memory.progress_xy is None or memory.mode not in DRIVING or \
+            math.hypot(here[0] - memory.progress_xy[0], here[1] - memory.progress_xy[1]) >= s.config.blocked_distance:
+        memory.progress_xy, memory.progress_time = here, s.now
+    elif s.now - memory.progress_time > s.config.blocked_time:
+        level = memory.recovery_level + 1 if s.now - memory.recovery_end < s.config.recovery_window else 0
+        memory.recovery_level = level % len(s.config.recovery_reverse)
+        _leave_for(memory, Mode.BLOCKED, s.now, "reverse")
+        memory.progress_xy = None
+
+
+def _forward(memory: NavigationMemory, s: Situation) -> Command:
+    """Crawl: steer at the leftmost region; stop when the way closes; seek a frontier when nothing new shows."""
+    if not s.open_ahead:
+        memory.enter(Mode.STOP, s.now, "braking")
+        return _stop(memory, s)
+    if s.now - memory.last_gain_time > s.config.stagnation_time and s.now >= memory.next_frontier_search:
+        command = _seek_frontier(memory, s)
+        if command is not None:
+            return command
+    if s.now >= s.config.return_by and _plan_home(memory, s):
+        return _travel(memory, s)
+    steer = get_steer_angle(s.regions)
+    return drive(s.config, s.telemetry.speed, steer, target_speed(s.config, s.clearance, steer))
+
+
+def _stop(memory: NavigationMemory, s: Situation) -> Command:
+    """Brake to a standstill, then turn in place until a way wide enough opens ahead."""
+    cfg = s.config
+    if memory.phase == "braking":
+        if abs(s.telemetry.speed) > cfg.stop_speed:
+            return Command(brake=cfg.brake)
+        memory.set_phase("turning", s.now)
+    wide_open, _ = no_obstacle_ahead(
+        s.perception.nav_dists, s.perception.nav_angles, cfg.near_range, math.radians(cfg.go_beam_width),
+        ring_depth=cfg.ring_depth, bin_width=math.radians(cfg.bin_width), fill=cfg.bin_fill,
+        density=cfg.pixel_density)
+    if wide_open:
+        memory.enter(Mode.FORWARD, s.now)
+        memory.progress_xy = None
+        return _forward(memory, s)
+    if s.now - memory.phase_since > cfg.stop_turn_timeout:
+        memory.recovery_level = (memory.recovery_level + 1) % len(cfg.recovery_reverse)
+        memory.resume = Mode.FORWARD
+        memory.enter(Mode.BLOCKED, s.now, "reverse")
+        return _blocked(memory, s)
+    return turn_in_place(cfg.stop_turn_steer)
+
+
+def _blocked(memory: NavigationMemory, s: Situation) -> Command:
+    """Escalating recovery: back up, settle, turn in place (side and length by level), then resume."""
+    cfg = s.config
+    level = memory.recovery_level
+    elapsed = s.now - memory.phase_since
+    if memory.phase == "reverse":
+        if elapsed < cfg.recovery_reverse[level]:
+            return Command(throttle=-cfg.reverse_throttle)
+        memory.set_phase("settle", s.now)
+        elapsed = 0.0
+    if memory.phase == "settle":
+        if abs(s.telemetry.speed) > cfg.stop_speed and elapsed < 2.0:
+            return Command(brake=cfg.brake)
+        memory.set_phase("turn", s.now)
+        elapsed = 0.0
+    if elapsed < cfg.recovery_turn[level]:
+        return turn_in_place(cfg.recovery_steer[level])
+    memory.recovery_end = s.now
+    return _resume(memory, s)
+
+
+def _approach(memory: NavigationMemory, s: Situation) -> Command:
+    """Drive to the rock slowly, bringing the arm's reach onto it; give up after a timeout."""
+    cfg = s.config
+    sighting = _rock_in_view(memory, s)
+    if sighting is not None and math.hypot(sighting[0] - memory.rock[0], sighting[1] - memory.rock[1]) < 3.0:
+        memory.rock = ((memory.rock[0] + sighting[0]) / 2.0, (memory.rock[1] + sighting[1]) / 2.0)
+        memory.rock_seen = s.now
+    lost = s.now - memory.rock_seen > cfg.rock_lost_time
+    if lost or s.now - memory.mode_since > cfg.approach_timeout:
+        memory.rock_ignored.append((*memory.rock, s.now + cfg.rock_ignore_time))
+        memory.rock = None
+        return _resume(memory, s)
+    error = heading_error(s.position, s.telemetry.yaw, memory.rock)
+    distance = math.hypot(memory.rock[0] - s.telemetry.x, memory.rock[1] - s.telemetry.y)
+    if memory.phase == "turning" or (abs(error) > cfg.approach_turn_angle and distance < 4.0):
+        if abs(s.telemetry.speed) > cfg.stop_speed:
+            return Command(brake=cfg.brake)
+        if abs(error) > 5.0:
+            if memory.phase != "turning":
+                memory.set_phase("turning", s.now)
+            return turn_in_place(error)
+        memory.set_phase("", s.now)
+    speed = float(np.clip(cfg.approach_gain * (distance - ARM_REACH), cfg.creep_speed / 2, cfg.approach_speed))
+    return drive(cfg, s.telemetry.speed, error, speed)
+
+
+def _pickup(memory: NavigationMemory, s: Situation) -> Command:
+    """Stop at the sample, send pickup only when near and stopped, wait the 10 s out, resume."""
+    t, cfg = s.telemetry, s.config
+    if t.picking_up:
+        if memory.phase != "lifting":
+            memory.set_phase("lifting", s.now)
+        return Command(brake=cfg.brake)
+    if memory.phase == "lifting":
+        yaw = math.radians(t.yaw)
+        memory.collected.append((t.x + ARM_REACH * math.cos(yaw), t.y + ARM_REACH * math.sin(yaw)))
+        memory.rock = None
+        return _resume(memory, s)
+    if not t.near_sample:
+        if memory.rock is not None:
+            memory.enter(Mode.APPROACH, s.now)
+            return _approach(memory, s)
+        return _resume(memory, s)
+    if t.speed != 0:
+        return Command(brake=cfg.brake)
+    if s.now - memory.pickup_sent >= cfg.pickup_retry:
+        memory.pickup_sent = s.now
+        return Command(pickup=True)
+    return Command(brake=cfg.brake)
+
+
+def _travel(memory: NavigationMemory, s: Situation) -> Command:
+    """Follow the planned path (goto a frontier, or home); re-plan as the map grows."""
+    cfg = s.config
+    goal_centre = (memory.goal[0] + 0.5, memory.goal[1] + 0.5)
+    arrive = cfg.home_radius if memory.mode is Mode.HOME else cfg.arrive_radius
+    if math.hypot(goal_centre[0] - s.telemetry.x, goal_centre[1] - s.telemetry.y) <= arrive:
+        return _arrive(memory, s)
+    if s.now - memory.planned_at >= cfg.replan_interval:
+        if not _replan(memory, s):
+            return _give_up_goal(memory, s)
+    if memory.mode is Mode.GOTO and s.now - memory.goal_since > cfg.goal_timeout:
+        return _give_up_goal(memory, s)
+    point, memory.path_index = planning.pursuit_point(memory.path, s.position, cfg.lookahead, memory.path_index)
+    error = heading_error(s.position, s.telemetry.yaw, point)
+    if memory.phase == "turning" or abs(error) > cfg.path_turn_angle:
+        if abs(error) > cfg.path_turn_done:
+            if abs(s.telemetry.speed) > cfg.stop_speed:
+                return Command(brake=cfg.brake)
+            if memory.phase != "turning":
+                memory.set_phase("turning", s.now)
+            return turn_in_place(error)
+        memory.set_phase("", s.now)
+    steer = float(np.clip(error, -MAX_STEER, MAX_STEER))
+    clearance = max(s.clearance, cfg.stop_distance + 1.0) if abs(error) < 5.0 else s.clearance
+    return drive(cfg, s.telemetry.speed, steer, target_speed(cfg, clearance, steer))
+
+
+def _arrive(memory: NavigationMemory, s: Situation) -> Command:
+    if memory.mode is Mode.HOME:
+        memory.enter(Mode.DONE, s.now)
+        return _done(memory, s)
+    memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
+    memory.enter(Mode.FORWARD, s.now)
+    memory.last_gain_time = s.now
+    return _forward(memory, s)
+
+
+def _give_up_goal(memory: NavigationMemory, s: Situation) -> Command:
+    if memory.mode is Mode.HOME:
+        memory.planned_at = s.now  # keep trying home; crawl meanwhile would lose it
+        return _forward_step(s)
+    memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
+    memory.enter(Mode.FORWARD, s.now)
+    memory.last_gain_time = s.now
+    return _forward(memory, s)
+
+
+def _forward_step(s: Situation) -> Command:
+    """One frame of plain crawling, without any mode change."""
+    if not s.open_ahead:
+        return turn_in_place(s.config.stop_turn_steer) if abs(s.telemetry.speed) <= s.config.stop_speed \
+            else Command(brake=s.config.brake)
+    steer = get_steer_angle(s.regions)
+    return drive(s.config, s.telemetry.speed, steer, target_speed(s.config, s.clearance, steer))
+
+
+def _done(memory: NavigationMemory, s: Situation) -> Command:
+    """Home with every sample: hold still."""
+    return Command(brake=s.config.brake)
+
+
+# ---------------------------------------------------------------- planning glue
+
+def _planning_grids(memory: NavigationMemory, s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(navigable, known, cost) on the own map; where the rover has driven counts as passable."""
+    navigable, known = own_map(s.worldmap)
+    passable = navigable | memory.visited
+    cost = planning.traversal_cost(planning.clearance_map(passable), s.config.wall_margin, s.config.wall_weight)
+    return navigable, known | memory.visited, cost
+
+
+def _rover_cell(s: Situation) -> tuple[int, int]:
+    return int(s.telemetry.x), int(s.telemetry.y)
+
+
+def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
+    """Plan to the nearest reachable frontier; with none left and no samples, plan home."""
+    cfg = s.config
+    navigable, known, cost = _planning_grids(memory, s)
+    frontier = planning.frontier_mask(navigable, known, cfg.frontier_min_cells) & np.isfinite(cost)
+    skip = memory.finished_goals + [s.position]
+    frontier &= ~planning.disk_mask(frontier.shape, skip, cfg.explored_radius)
+    cells = planning.shortest_path(cost, _rover_cell(s), frontier) if frontier.any() else None
+    if cells is not None:
+        _set_path(memory, s, Mode.GOTO, cells)
+        return _travel(memory, s)
+    if s.samples_left == 0 and _plan_home(memory, s):
+        return _travel(memory, s)
+    memory.next_frontier_search = s.now + cfg.frontier_retry
+    memory.last_gain_time = s.now
+    return None
+
+
+def _plan_home(memory: NavigationMemory, s: Situation) -> bool:
+    _, _, cost = _planning_grids(memory, s)
+    home = (int(s.start[0]), int(s.start[1]))
+    goals = planning.disk_mask(cost.shape, [s.start], 1.0) & np.isfinite(cost)
+    cells = planning.shortest_path(cost, _rover_cell(s), goals, target=home)
+    if cells is None:
+        return False
+    _set_path(memory, s, Mode.HOME, cells)
+    memory.goal = home
+    return True
+
+
+def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tuple[int, int]]) -> None:
+    memory.enter(mode, s.now)
+    memory.path = planning.cell_centres(cells)
+    memory.path_index = 0
+    memory.goal = cells[-1]
+    memory.goal_since = s.now
+    memory.planned_at = s.now
+    memory.progress_xy = None
+
+
+def _replan(memory: NavigationMemory, s: Situation) -> bool:
+    """Re-plan to the same goal on the grown map; False when it became unreachable or (goto) explored."""
+    navigable, known, cost = _planning_grids(memory, s)
+    goal = memory.goal
+    if memory.mode is Mode.GOTO:
+        frontier = planning.frontier_mask(navigable, known, 1)
+        near = planning.disk_mask(frontier.shape, [(goal[0] + 0.5, goal[1] + 0.5)], 1.5)
+        if not (frontier & near).any():
+            return False
+    goals = np.zeros_like(navigable)
+    goals[goal[1], goal[0]] = True
+    cells = planning.shortest_path(cost, _rover_cell(s), goals, target=goal)
+    if cells is None:
+        return False
+    memory.path = planning.cell_centres(cells)
+    memory.path_index = 0
+    memory.planned_at = s.now
+    return True
+
+
+MODES: dict[Mode, Callable[[NavigationMemory, Situation], Command]] = {
+    Mode.FORWARD: _forward,
+    Mode.STOP: _stop,
+    Mode.BLOCKED: _blocked,
+    Mode.APPROACH: _approach,
+    Mode.PICKUP: _pickup,
+    Mode.GOTO: _travel,
+    Mode.HOME: _travel,
+    Mode.DONE: _done,
+}

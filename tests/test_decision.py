@@ -1,0 +1,402 @@
+"""The decision step over hand-made polar data and telemetry: beams, steering, every mode change, pickups."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rover.config import DecisionConfig
+from rover.decision import (
+    Mode, decide, drive, forward_clearance, get_steer_angle, no_obstacle_ahead, target_speed,
+)
+from rover.perception import Perception
+from rover.protocol import Telemetry
+from rover.state import RoverState
+
+CONFIG = DecisionConfig()
+BEAM = math.radians(CONFIG.beam_width)
+
+
+def ground(navigable, max_range: float = 12.0, fov: float = 45.0) -> tuple[np.ndarray, np.ndarray]:
+    """Polar (dist [m], angle [rad]) of the navigable points of a 0.1 m ground grid in the camera's view.
+
+    ``navigable(forward, left)`` says which ground points are open; everything else is wall.
+    """
+    forward, left = np.meshgrid(np.arange(0.7, max_range, 0.1), np.arange(-12.0, 12.05, 0.1), indexing="ij")
+    forward, left = forward.ravel(), np.round(left.ravel(), 6)
+    angles = np.arctan2(left, forward)
+    keep = (np.abs(angles) <= math.radians(fov)) & navigable(forward, left)
+    return np.hypot(forward[keep], left[keep]), angles[keep]
+
+
+OPEN_FIELD = ground(lambda f, l: np.ones_like(f, bool))
+LEFT_WALL = ground(lambda f, l: l < 1.0)
+DEAD_END = ground(lambda f, l: f < 1.5)
+NARROW_GAP = ground(lambda f, l: (f < 2.0) | (np.abs(l) < 0.2))
+WIDE_GAP = ground(lambda f, l: (f < 1.8) | (np.abs(l) < 1.2))
+LEFT_BRANCH = ground(lambda f, l: ((l > -1.0) & (l < 1.0)) | ((l > 0) & (f > 2.0) & (f < 3.5)))
+RIGHT_TURN_ONLY = ground(lambda f, l: (f < 1.5) | ((l < -0.5) & (f < 4.0)))
+
+
+def beams(polar):
+    return no_obstacle_ahead(*polar, CONFIG.near_range, BEAM)
+
+
+# ---------------------------------------------------------------- beams and steering
+
+def test_open_field_is_open_with_one_wide_region_and_straight_steering():
+    is_open, regions = beams(OPEN_FIELD)
+    assert is_open
+    assert len(regions) == 1
+    low, high = regions[0]
+    assert low < math.radians(-40) and high > math.radians(40)
+    assert abs(get_steer_angle(regions)) < 3.0
+
+
+def test_left_wall_keeps_a_margin_by_steering_right_of_it():
+    is_open, regions = beams(LEFT_WALL)
+    assert is_open
+    assert len(regions) == 1
+    high = regions[0][1]
+    assert math.radians(15) < high < math.radians(30)  # the wall 1 m left cuts the ring at about 20-25 deg
+    steer = get_steer_angle(regions)
+    assert -15.0 <= steer < -3.0
+
+
+def test_dead_end_has_no_region_and_is_closed():
+    assert beams(DEAD_END) == (False, [])
+
+
+def test_gap_narrower_than_a_beam_is_closed_and_a_wide_one_is_open():
+    assert beams(NARROW_GAP) == (False, [])
+    is_open, regions = beams(WIDE_GAP)
+    assert is_open and len(regions) == 1
+
+
+def test_regions_are_contiguous_and_at_least_a_beam_wide():
+    for polar in (OPEN_FIELD, LEFT_WALL, WIDE_GAP, LEFT_BRANCH, RIGHT_TURN_ONLY):
+        _, regions = beams(polar)
+        for low, high in regions:
+            assert high - low >= BEAM - 1e-9
+        for (_, high), (low, _) in zip(regions, regions[1:]):
+            assert low > high  # sorted right to left, separated by a closed bin
+
+
+def test_steering_takes_the_middle_of_the_leftmost_region_within_15_degrees():
+    right, left = (math.radians(-40), math.radians(-20)), (math.radians(10), math.radians(30))
+    assert get_steer_angle([right, left]) == pytest.approx(15.0)  # middle 20 deg, clamped
+    assert get_steer_angle([right]) == pytest.approx(-15.0)
+    assert get_steer_angle([(math.radians(-4), math.radians(16))]) == pytest.approx(6.0)
+    assert get_steer_angle([]) == 0.0
+
+
+def test_a_way_only_to_the_right_is_closed_ahead_but_offers_a_region():
+    is_open, regions = beams(RIGHT_TURN_ONLY)
+    assert not is_open
+    assert regions and all(high <= 0 for _, high in regions)
+
+
+def test_clearance_measures_the_free_lane_ahead():
+    assert forward_clearance(*OPEN_FIELD, 0.7) >= 11.0
+    assert forward_clearance(*DEAD_END, 0.7) == pytest.approx(1.5, abs=0.5)
+    assert forward_clearance(np.empty(0), np.empty(0), 0.7) == 0.0
+
+
+def test_speed_is_higher_on_long_straight_lanes_than_near_walls_or_in_turns():
+    fast = target_speed(CONFIG, 20.0, 0.0)
+    assert fast == pytest.approx(CONFIG.max_speed)
+    assert target_speed(CONFIG, 3.0, 0.0) < fast
+    assert target_speed(CONFIG, 20.0, 15.0) < fast
+    assert target_speed(CONFIG, 0.0, 0.0) == pytest.approx(CONFIG.creep_speed)
+
+
+def test_drive_never_leaves_all_pedals_off_and_brakes_when_too_fast():
+    slow = drive(CONFIG, 0.1, 15.0, 0.1)
+    assert slow.throttle > 0 and slow.brake == 0  # all pedals off would start a turn in place
+    fast = drive(CONFIG, 4.0, 0.0, 1.0)
+    assert fast.brake > 0 and fast.throttle == 0
+
+
+# ---------------------------------------------------------------- telemetry-driven mode changes
+
+def telemetry(**overrides) -> Telemetry:
+    values = dict(steering_angle=0.0, throttle=0.0, brake=0.0, speed=0.0, x=100.0, y=100.0, pitch=0.0,
+                  yaw=0.0, roll=0.0, near_sample=False, picking_up=False, sample_count=6, samples_x=(),
+                  samples_y=(), image=np.zeros((160, 320, 3), np.uint8), time=None)
+    values.update(overrides)
+    return Telemetry(**values)
+
+
+def perception(polar, rock: tuple[float, float] | None = None) -> Perception:
+    dists, angles = polar
+    return Perception(vision_image=np.zeros((160, 320, 3), np.uint8), nav_dists=dists, nav_angles=angles,
+                      obs_dists=np.empty(0), obs_angles=np.empty(0),
+                      rock_dist=None if rock is None else rock[0], rock_angle=None if rock is None else rock[1])
+
+
+class Rig:
+    """Feeds frames to decide() on a fresh state with a manual clock."""
+
+    def __init__(self, config: DecisionConfig = CONFIG):
+        self.state = RoverState.fresh()
+        self.state.start = (100.0, 100.0)
+        self.config = config
+        self.now = 0.0
+
+    def step(self, polar=OPEN_FIELD, dt: float = 0.1, rock=None, **fields):
+        self.now += dt
+        return decide(self.state, telemetry(**fields), perception(polar, rock), self.config, self.now)
+
+    @property
+    def mode(self) -> Mode:
+        return self.state.navigation.mode
+
+
+def test_forward_drives_with_throttle_in_the_open():
+    rig = Rig()
+    command = rig.step()
+    assert rig.mode is Mode.FORWARD
+    assert command.throttle > 0 and command.brake == 0 and not command.pickup
+
+
+def test_forward_to_stop_brakes_then_turns_in_place_then_drives_on_when_open():
+    rig = Rig()
+    rig.step()
+    braking = rig.step(DEAD_END, speed=2.0)
+    assert rig.mode is Mode.STOP
+    assert braking.brake > 0 and braking.throttle == 0
+    turning = rig.step(DEAD_END, speed=0.0)
+    assert (turning.throttle, turning.brake, turning.steer) == (0.0, 0.0, CONFIG.stop_turn_steer)
+    assert rig.mode is Mode.STOP
+    driving = rig.step(OPEN_FIELD, speed=0.0)
+    assert rig.mode is Mode.FORWARD and driving.throttle > 0
+
+
+def test_stop_needs_a_wider_way_than_forward_to_drive_on():
+    narrow = ground(lambda f, l: (f < 1.5) | (np.abs(l) < 0.6))  # open for a beam, not for the go beam
+    is_open, _ = beams(narrow)
+    wide_open, _ = no_obstacle_ahead(*narrow, CONFIG.near_range, math.radians(CONFIG.go_beam_width))
+    assert is_open and not wide_open
+    rig = Rig()
+    rig.step(DEAD_END, speed=0.0)
+    rig.step(narrow, speed=0.0)
+    assert rig.mode is Mode.STOP
+
+
+def _run_until_blocked(rig: Rig, x: float = 100.0) -> float:
+    """Ask for throttle in the open while not moving; returns when blocked fires."""
+    started = rig.now
+    while rig.mode is not Mode.BLOCKED:
+        rig.step(OPEN_FIELD, speed=0.0, x=x)
+        assert rig.now - started < CONFIG.blocked_time + 1.0
+    return rig.now - started
+
+
+def _run_recovery(rig: Rig, x: float = 100.0) -> list:
+    commands = []
+    while rig.mode is Mode.BLOCKED:
+        commands.append(rig.step(OPEN_FIELD, speed=0.0, x=x))
+        assert len(commands) < 200
+    return commands
+
+
+def test_blocked_fires_after_blocked_time_without_progress_not_while_moving():
+    rig = Rig()
+    for i in range(100):  # 10 s of progress at 1 m/s: never blocked
+        rig.step(OPEN_FIELD, speed=1.0, x=100.0 + 0.1 * i)
+    assert rig.mode is Mode.FORWARD
+    waited = _run_until_blocked(rig, x=115.0)
+    assert CONFIG.blocked_time <= waited <= CONFIG.blocked_time + 0.5
+
+
+def test_blocked_recovery_backs_up_then_turns_in_place_then_resumes_forward():
+    rig = Rig()
+    _run_until_blocked(rig)
+    commands = _run_recovery(rig)
+    reversing = [c for c in commands if c.throttle < 0]
+    turning = [c for c in commands if c.throttle == 0 and c.brake == 0 and abs(c.steer) == 15.0]
+    assert reversing and turning
+    assert commands.index(reversing[-1]) < commands.index(turning[0])
+    assert rig.mode is Mode.FORWARD
+
+
+def test_seed_blocked_stop_loop_escalates_instead_of_repeating():
+    """The seed looped forever: blocked -> turn -> forward -> blocked at the same spot. Here each
+    repeat within the recovery window backs up longer and turns the other way."""
+    rig = Rig()
+    signature = []
+    for _ in range(3):
+        _run_until_blocked(rig)
+        commands = _run_recovery(rig)
+        reverse_frames = sum(c.throttle < 0 for c in commands)
+        turn_side = next(math.copysign(1, c.steer) for c in commands if c.throttle == 0 and c.brake == 0)
+        signature.append((reverse_frames, turn_side))
+    assert signature[0][1] != signature[1][1]  # tries the other side
+    assert signature[2][0] > signature[0][0]  # backs up longer
+    assert len(set(signature)) == 3
+
+
+def test_recovery_level_resets_after_the_window():
+    rig = Rig()
+    _run_until_blocked(rig)
+    first = _run_recovery(rig)
+    for i in range(int(CONFIG.recovery_window / 0.1) + 10):
+        rig.step(OPEN_FIELD, speed=1.0, x=100.0 + 0.1 * i)
+    _run_until_blocked(rig, x=100.0 + 0.1 * i)
+    again = _run_recovery(rig, x=100.0 + 0.1 * i)
+    side = [next(math.copysign(1, c.steer) for c in cs if c.throttle == 0 and c.brake == 0) for cs in (first, again)]
+    assert side[0] == side[1]
+
+
+def test_turning_in_place_without_finding_a_way_escalates_to_blocked():
+    rig = Rig()
+    rig.step(DEAD_END, speed=0.0)
+    while rig.mode is Mode.STOP:
+        rig.step(DEAD_END, speed=0.0)
+        assert rig.now < CONFIG.stop_turn_timeout + 1.0
+    assert rig.mode is Mode.BLOCKED
+
+
+# ---------------------------------------------------------------- samples
+
+def test_rock_in_view_starts_an_approach_that_slows_and_steers_at_it():
+    rig = Rig()
+    rig.step(speed=3.0)
+    command = rig.step(rock=(4.0, math.radians(10)), speed=3.0)
+    assert rig.mode is Mode.APPROACH
+    assert command.brake > 0 or command.throttle < 0.5  # slowing down from 3 m/s
+    command = rig.step(rock=(3.5, math.radians(10)), speed=1.0)
+    assert command.steer > 0
+
+
+def test_pickup_sequence_brakes_until_stopped_picks_once_waits_and_resumes():
+    rig = Rig()
+    rig.step(speed=1.0)
+    rig.step(rock=(2.0, 0.0), speed=1.0)
+    assert rig.mode is Mode.APPROACH
+    rolling = rig.step(rock=(1.0, 0.0), speed=0.4, near_sample=True)
+    assert rig.mode is Mode.PICKUP and not rolling.pickup and rolling.brake > 0
+    pick = rig.step(speed=0.0, near_sample=True)
+    assert pick.pickup
+    waiting = [rig.step(speed=0.0, near_sample=True, picking_up=True) for _ in range(100)]  # the 10 s
+    assert not any(c.pickup for c in waiting)
+    assert all(c.throttle == 0 for c in waiting)
+    resumed = rig.step(speed=0.0, sample_count=5)
+    assert rig.mode is Mode.FORWARD and resumed.throttle > 0
+    assert len(rig.state.navigation.collected) == 1
+    rig.step(rock=(1.2, 0.0), speed=0.0, sample_count=5)  # a stale sighting of the picked rock
+    assert rig.mode is Mode.FORWARD
+
+
+def test_unanswered_pickup_is_retried_only_after_the_retry_interval():
+    rig = Rig()
+    sent = [rig.step(speed=0.0, near_sample=True).pickup for _ in range(25)]  # never answered
+    assert rig.mode is Mode.PICKUP
+    assert sent[0] and sum(sent) == math.ceil(25 * 0.1 / CONFIG.pickup_retry)
+
+
+def test_approach_gives_a_lost_rock_up_and_ignores_it_for_a_while():
+    rig = Rig()
+    rig.step(rock=(5.0, 0.0), speed=1.0)  # the rock is at x = 105
+    assert rig.mode is Mode.APPROACH
+    x = 100.0
+    while rig.mode is Mode.APPROACH:
+        x += 0.05
+        rig.step(speed=0.5, x=x)
+        assert rig.now < CONFIG.rock_lost_time + 1.0
+    assert rig.mode is Mode.FORWARD
+    rig.step(rock=(105.0 - x, 0.0), speed=0.5, x=x)
+    assert rig.mode is Mode.FORWARD
+
+
+frames = st.fixed_dictionaries({
+    "speed": st.sampled_from([0.0, 0.0, 0.05, 0.5, 2.0, -0.3]),
+    "near_sample": st.booleans(),
+    "picking_up": st.booleans(),
+    "rock": st.sampled_from([None, (1.0, 0.0), (3.0, 0.4), (6.0, -0.3)]),
+    "polar": st.sampled_from([OPEN_FIELD, DEAD_END, LEFT_WALL]),
+    "dt": st.sampled_from([0.04, 0.5, 3.0]),
+})
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(frames, min_size=1, max_size=60))
+def test_never_a_pickup_unless_near_and_stopped_and_not_busy(stream):
+    rig = Rig()
+    for frame in stream:
+        command = rig.step(**frame)
+        if command.pickup:
+            assert frame["near_sample"] and frame["speed"] == 0 and not frame["picking_up"]
+
+
+# ---------------------------------------------------------------- frontiers and home
+
+def _paint(state: RoverState, navigable: np.ndarray) -> None:
+    """Write a map into the rover's own world map: navigable cells and walls around them."""
+    evidence = state.worldmap.evidence
+    evidence[...] = 0
+    evidence[..., 2][navigable] = 5.0
+    evidence[..., 0][~navigable] = 5.0
+
+
+def test_stagnation_sends_the_rover_to_the_nearest_frontier():
+    rig = Rig()
+    navigable = np.zeros((200, 200), bool)
+    navigable[95:106, 90:131] = True  # a corridor from x=90 to x=130
+    _paint(rig.state, navigable)
+    rig.state.worldmap.evidence[95:106, 125:131] = 0  # its east end is still unknown
+    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.0 + 0.5 * (i % 2))  # going to and fro, finding nothing
+    assert rig.mode is Mode.GOTO
+    goal = rig.state.navigation.goal
+    assert 122 <= goal[0] <= 125 and 95 <= goal[1] <= 105
+
+
+def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_at_the_start():
+    rig = Rig()
+    navigable = np.zeros((200, 200), bool)
+    navigable[95:106, 90:131] = True
+    _paint(rig.state, navigable)
+    x = 100.0
+    rig.step(speed=1.0, x=x, sample_count=0)  # start at (100, 100) is visited
+    x = 120.0
+    for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        command = rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=x, sample_count=0)
+    assert rig.mode is Mode.HOME
+    assert command.throttle > 0 or command.brake > 0 or abs(command.steer) == 15.0
+    path = rig.state.navigation.path
+    assert math.hypot(path[-1][0] - 100.5, path[-1][1] - 100.5) <= 1.5
+    rig.step(speed=0.5, x=101.0, y=100.5, sample_count=0)
+    assert rig.mode is Mode.DONE
+    held = rig.step(speed=0.0, x=101.0, y=100.5, sample_count=0, near_sample=True)
+    assert held.brake > 0 and held.throttle == 0 and not held.pickup
+
+
+def test_no_home_while_samples_remain():
+    rig = Rig()
+    navigable = np.zeros((200, 200), bool)
+    navigable[95:106, 90:131] = True
+    _paint(rig.state, navigable)
+    for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0, sample_count=2)
+    assert rig.mode is Mode.FORWARD
+
+
+def test_return_by_sends_the_rover_home_whatever_is_left():
+    rig = Rig(dataclasses.replace(CONFIG, return_by=5.0))
+    navigable = np.zeros((200, 200), bool)
+    navigable[95:106, 90:131] = True
+    _paint(rig.state, navigable)
+    rig.step(speed=1.0, x=100.0)
+    x = 110.0
+    while rig.now < 4.9:
+        x += 0.1
+        rig.step(OPEN_FIELD, speed=1.0, x=x)
+        assert rig.mode is Mode.FORWARD
+    rig.step(OPEN_FIELD, speed=1.0, x=x + 0.1)
+    assert rig.mode is Mode.HOME
