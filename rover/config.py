@@ -38,9 +38,11 @@ class ServerConfig:
     port: int = 4567
     status_interval: float = 1.0  # [s] wall time between status lines
     warning_interval: float = 5.0  # [s] rate limit of bad-telemetry warnings
+    max_message_bytes: int = 8_000_000  # [bytes] largest websocket message accepted; larger closes the line
 
     def __post_init__(self):
-        _require(0 < self.port < 65536, f"server.port: {self.port} is not a TCP port")
+        _require(0 <= self.port < 65536, f"server.port: {self.port} is not a TCP port (0 = any free port)")
+        _require(self.max_message_bytes >= 100_000, "server.max_message_bytes must be at least 100000")
         _require(self.status_interval > 0, "server.status_interval must be positive")
         _require(self.warning_interval >= 0, "server.warning_interval must not be negative")
 

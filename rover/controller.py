@@ -32,17 +32,31 @@ class Controller:
         self.perceiver = Perceiver(config.perception, config.mapping)
         self.state = RoverState.fresh(config.mapping.world_size)
         self.bad_telemetry = 0
+        self.last_telemetry: Telemetry | None = None  # the last usable telemetry (for the status)
+        self.answered_telemetry: Telemetry | None = None  # the frame just answered; None if it was unusable
+        self.fps = 0.0  # [1/s] frames per wall-clock second over the last status interval
         self._last_warning = -float("inf")
+        self._status_mark: tuple[float, int] | None = None  # (wall clock, frames) at the last status line
+        self._wall_start: float | None = None  # wall clock at the first frame without a ``time`` field
 
     def handle(self, data: object) -> tuple[str, dict]:
-        """Answer one telemetry payload. Empty payload -> ``manual`` as the starter does."""
-        if not data:
+        """Answer one telemetry payload; never raises.
+
+        ``{}`` -> ``manual`` (as the starter does); anything unusable (not an object, a bad
+        field) -> the safe command and a rate-limited warning naming the field.
+        """
+        self.answered_telemetry = None
+        if isinstance(data, dict) and not data:
             return "manual", {}
         try:
             telemetry = parse_telemetry(data)
         except TelemetryError as exc:
             self._warn_bad(str(exc))
             return encode_command(SAFE_COMMAND)
+        except Exception as exc:
+            self._warn_bad(f"unparsable telemetry ({type(exc).__name__}: {str(exc)[:80]})")
+            return encode_command(SAFE_COMMAND)
+        self.last_telemetry = self.answered_telemetry = telemetry
         try:
             return self._drive(telemetry)
         except Exception:
@@ -51,14 +65,63 @@ class Controller:
 
     def _warn_bad(self, message: str) -> None:
         self.bad_telemetry += 1
-        now = time.monotonic()
+        now = self.clock()
         if now - self._last_warning >= self.config.server.warning_interval:
             log.warning("bad telemetry (%d so far): %s; sent the safe command", self.bad_telemetry, message)
             self._last_warning = now
 
+    def status(self) -> dict:
+        """The mission's vital signs as plain JSON-able values (for ``/status`` and the status line)."""
+        state, telemetry = self.state, self.last_telemetry
+        mode = state.navigation.mode
+        status = {
+            "frames": state.frames,
+            "mission_time": state.mission_time,
+            "fps": round(self.fps, 2),
+            "mode": str(getattr(mode, "value", mode)),
+            "x": None if telemetry is None else telemetry.x,
+            "y": None if telemetry is None else telemetry.y,
+            "yaw": None if telemetry is None else telemetry.yaw,
+            "speed": None if telemetry is None else telemetry.speed,
+            "samples_total": state.samples_total,
+            "samples_located": len(state.rocks_located),
+            "samples_collected": state.samples_collected,
+            "bad_telemetry": self.bad_telemetry,
+        }
+        if self.ground_truth is not None:
+            metrics = supporting_functions.map_metrics(state.worldmap.image(), self.ground_truth)
+            status["mapped_pct"] = round(metrics.mapped_pct, 2)
+            status["fidelity_pct"] = round(metrics.fidelity_pct, 2)
+        return status
+
+    def poll_status_line(self) -> str | None:
+        """A one-line summary when ``server.status_interval`` wall seconds have passed, else None.
+
+        Also updates :attr:`fps` over that interval. The first call only starts the interval.
+        """
+        now = self.clock()
+        if self._status_mark is None:
+            self._status_mark = (now, self.state.frames)
+            return None
+        since, frames = self._status_mark
+        if now - since < self.config.server.status_interval:
+            return None
+        self.fps = (self.state.frames - frames) / (now - since)
+        self._status_mark = (now, self.state.frames)
+        return format_status_line(self.status())
+
+    def _mission_clock(self, telemetry: Telemetry) -> float:
+        """[s] into the mission: telemetry ``time`` when sent, else wall seconds since the first frame."""
+        if telemetry.time is not None:
+            return telemetry.time
+        wall = self.clock()
+        if self._wall_start is None:
+            self._wall_start = wall
+        return wall - self._wall_start
+
     def _drive(self, telemetry: Telemetry) -> tuple[str, dict]:
         state = self.state
-        now = telemetry.time if telemetry.time is not None else self.clock()
+        now = self._mission_clock(telemetry)
         state.mission_time = now
         state.frames += 1
         if state.start is None:
@@ -73,6 +136,22 @@ class Controller:
         command = guard_pickup(command, telemetry)
         inset1, inset2 = supporting_functions.create_output_images(state.worldmap.image(), perception.vision_image)
         return encode_command(command, inset1, inset2)
+
+
+def format_status_line(status: dict) -> str:
+    """Render :meth:`Controller.status` as the one-line driving summary."""
+    def number(key: str, fmt: str) -> str:
+        return "-" if status.get(key) is None else format(status[key], fmt)
+
+    line = (f"fps {status['fps']:.1f} | {status['mode']} | x {number('x', '.1f')} y {number('y', '.1f')}"
+            f" yaw {number('yaw', '.0f')} | speed {number('speed', '.2f')}")
+    if "mapped_pct" in status:
+        line += f" | mapped {status['mapped_pct']:.1f}% fidelity {status['fidelity_pct']:.1f}%"
+    total = "?" if status["samples_total"] is None else status["samples_total"]
+    line += f" | samples located {status['samples_located']} collected {status['samples_collected']}/{total}"
+    if status["bad_telemetry"]:
+        line += f" | bad telemetry {status['bad_telemetry']}"
+    return line
 
 
 def guard_pickup(command: Command, telemetry: Telemetry) -> Command:

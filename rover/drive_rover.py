@@ -1,0 +1,189 @@
+"""``rover drive``: serve the Unity simulator (Autonomous Mode) over Socket.IO.
+
+eventlet + Flask + :class:`rover.sio_compat.LegacyServer` (python-socketio 5 adapted to
+the simulator's Socket.IO v2 client). Every ``telemetry`` event gets exactly one reply
+from :meth:`Controller.handle`, which never raises. One Controller lives as long as the
+server, so a reconnecting simulator continues the same mission. HTTP endpoints for tools:
+``GET /map`` (the world map as a lossless PNG) and ``GET /status`` (JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import binascii
+import logging
+import signal
+import threading
+import warnings
+from datetime import datetime
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+with warnings.catch_warnings():
+    # eventlet announces its own deprecation on import; the server needs it, the user need not read it.
+    warnings.filterwarnings("ignore", message=r"\s*Eventlet is deprecated", category=Warning)
+    import eventlet
+    import eventlet.wsgi
+
+import socketio  # noqa: E402  (after eventlet, whose import the filter above covers)
+from flask import Flask, Response, jsonify  # noqa: E402
+
+from rover.config import ConfigError, load_config  # noqa: E402
+from rover.controller import Controller  # noqa: E402
+from rover.recording import RecordingError, RecordingWriter  # noqa: E402
+from rover.sio_compat import LegacyServer  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", help="address to listen on (default: server.host, 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="TCP port (default: server.port, 4567; 0 = any free port)")
+    parser.add_argument("--config", metavar="FILE", help="TOML file overlaid on the shipped configuration")
+    parser.add_argument("--ground-truth", metavar="PNG", help="ground-truth map for mapped/fidelity figures")
+    parser.add_argument("--record", metavar="DIR", help="record what the rover sees in the training-mode format")
+    parser.add_argument("--force", action="store_true", help="allow --record into a non-empty DIR")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    host = args.host if args.host is not None else config.server.host
+    port = args.port if args.port is not None else config.server.port
+    if not 0 <= port < 65536:
+        raise ConfigError(f"--port: {port} is not a TCP port")
+    ground_truth = load_ground_truth(args.ground_truth) if args.ground_truth else None
+    recorder = None
+    if args.record:
+        try:
+            recorder = RecordingWriter(args.record, force=args.force)
+        except RecordingError as exc:
+            log.error("--record: %s", exc)
+            return 2
+    try:
+        listener = eventlet.listen((host, port), reuse_port=False)  # a second server must fail, not share
+    except OSError as exc:
+        log.error("cannot listen on %s:%d: %s", host, port, exc)
+        if recorder is not None:
+            recorder.close()
+        return 1
+    server = DriveServer(Controller(config, ground_truth), recorder)
+    bound_host, bound_port = listener.getsockname()[:2]
+    log.info("rover drive listening on http://%s:%d (Socket.IO for the simulator, /map, /status)",
+             bound_host, bound_port)
+    if recorder is not None:
+        log.info("recording to %s", recorder.directory)
+    stop = StopRequest()
+    stop.install()
+    try:
+        server.serve(listener, stop)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        log.info("stopped after %d frames", server.controller.state.frames)
+    return 0
+
+
+def load_ground_truth(path: str | Path) -> np.ndarray:
+    """Ground-truth navigable mask (row = world y, col = world x) from a greyscale/colour PNG."""
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise ConfigError(f"--ground-truth: {path} is not a readable image")
+    return image > 0
+
+
+class StopRequest:
+    """Set by SIGINT/SIGTERM (Ctrl-C, or ``rover mission`` ending us); the serve loop polls it.
+
+    A handler that raised instead would land in whichever greenlet runs at that moment,
+    possibly inside a Socket.IO handler that swallows it, and the server would go on.
+    """
+
+    def __init__(self):
+        self.requested = False
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(signum, self._request)
+
+    def _request(self, signum, frame) -> None:
+        self.requested = True
+
+
+class DriveServer:
+    """The Socket.IO + HTTP application around one :class:`Controller` (and optional recorder)."""
+
+    def __init__(self, controller: Controller, recorder: RecordingWriter | None = None):
+        self.controller = controller
+        self.recorder = recorder
+        self.sio = LegacyServer(
+            async_mode="eventlet", async_handlers=False,
+            max_http_buffer_size=controller.config.server.max_message_bytes)
+        self.sio.on("telemetry", self._on_telemetry)
+        self.app = Flask(__name__)
+        self.app.add_url_rule("/map", "map", self._map_png)
+        self.app.add_url_rule("/status", "status", self._status_json)
+        self.wsgi = socketio.WSGIApp(self.sio, self.app)
+
+    def serve(self, listener, stopped: Callable[[], bool], poll: float = 0.1) -> None:
+        """Serve on an eventlet listening socket until ``stopped()`` is true (checked every ``poll`` s).
+
+        Open connections are abandoned rather than awaited: a connected simulator never hangs up.
+        """
+        worker = eventlet.spawn(eventlet.wsgi.server, listener, self.wsgi, log=_WsgiLog())
+        while not stopped() and not worker.dead:
+            eventlet.sleep(poll)
+        if worker.dead:
+            worker.wait()  # re-raises whatever ended the server
+        else:
+            worker.kill()
+
+    def _on_telemetry(self, sid: str, *args) -> None:
+        payload = args[0] if len(args) == 1 else ({} if not args else list(args))
+        event, reply = self.controller.handle(payload)
+        self.sio.emit(event, reply, to=sid)
+        if self.recorder is not None and self.controller.answered_telemetry is not None:
+            self._record(self.controller.answered_telemetry, payload)
+        line = self.controller.poll_status_line()
+        if line is not None:
+            log.info("%s", line)
+
+    def _record(self, telemetry, payload: dict) -> None:
+        try:
+            jpeg = base64.b64decode(payload["image"], validate=True)
+            self.recorder.write(telemetry, datetime.now(), jpeg=jpeg)
+        except (OSError, ValueError, binascii.Error) as exc:
+            log.error("recording failed, stopped recording: %s", exc)
+            self.recorder.close()
+            self.recorder = None
+
+    def _map_png(self) -> Response:
+        image = self.controller.state.worldmap.image()
+        ok, png = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
+        if not ok:
+            return Response("map encoding failed", status=500)
+        return Response(png.tobytes(), mimetype="image/png")
+
+    def _status_json(self) -> Response:
+        return jsonify(self.controller.status())
+
+
+class _WsgiLog:
+    """eventlet.wsgi's logger: its per-request and start/exit lines go to debug, errors stay errors."""
+
+    _log = logging.getLogger("rover.drive_rover.wsgi")
+
+    def info(self, message: str, *args) -> None:
+        self._log.debug(message, *args)
+
+    debug = info
+
+    def error(self, message: str, *args) -> None:
+        self._log.error(message, *args)
