@@ -80,11 +80,11 @@ class LegacyClient:
         self.handshake_headers = {k.lower(): v for k, v in (self._ws.getheaders() or {}).items()}
         for name in ("sec-websocket-protocol", "sec-websocket-extensions"):
             if name in self.handshake_headers:
-                self.close()
+                self._abort()
                 raise LegacyProtocolError(f"101 response carries {name}: {self.handshake_headers[name]}")
         version = self.handshake_headers.get("sec-websocket-version")
         if version is not None and version.strip() != "13":
-            self.close()
+            self._abort()
             raise LegacyProtocolError(f"101 response carries Sec-WebSocket-Version {version}")
         deadline = time.monotonic() + self.timeout
         while self.sid is None:
@@ -130,6 +130,12 @@ class LegacyClient:
                 pass
             self._ws = None
 
+    def _abort(self) -> None:
+        """Drop the TCP connection without a close frame, as websocket-sharp does on an error (1006)."""
+        if self._ws is not None:
+            self._ws.shutdown()
+            self._ws = None
+
     def __enter__(self) -> "LegacyClient":
         self.connect()
         return self
@@ -156,7 +162,7 @@ class LegacyClient:
             self.close()
             raise ConnectionError("server sent a websocket close frame")
         if opcode != websocket.ABNF.OPCODE_TEXT:
-            self.close()
+            self._abort()
             raise LegacyProtocolError("binary frame received (the simulator drops the connection)")
         return data.decode("utf-8")
 
@@ -167,7 +173,7 @@ class LegacyClient:
             try:
                 self.sid = json.loads(packet[1:])["sid"]
             except (ValueError, KeyError, TypeError):
-                self.close()
+                self._abort()
                 raise LegacyProtocolError(f"OPEN packet without a sid: {packet[:80]!r}") from None
         elif kind == "2":
             self.send_text("3")
@@ -189,6 +195,6 @@ class LegacyClient:
             value = None
         if (not isinstance(value, list) or not 1 <= len(value) <= 2 or not isinstance(value[0], str)
                 or (len(value) == 2 and not isinstance(value[1], dict))):
-            self.close()
+            self._abort()
             raise LegacyProtocolError(f"malformed event {packet[:80]!r} (the simulator drops the connection)")
         return value[0], value[1] if len(value) == 2 else {}
