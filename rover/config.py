@@ -49,29 +49,62 @@ class ServerConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    # Colour thresholds, inclusive, in RGB channel order (the seed writeup's BGR values reordered).
-    terrain_low: tuple[int, int, int] = (100, 100, 100)
+    # Colour thresholds, inclusive, in RGB channel order. Terrain: the sandy floor is bright in
+    # every channel; rock: yellow (strong red and green, little blue). Obstacle = in view, neither.
+    terrain_low: tuple[int, int, int] = (160, 160, 160)
     terrain_high: tuple[int, int, int] = (255, 255, 255)
-    rock_low: tuple[int, int, int] = (80, 80, 0)
-    rock_high: tuple[int, int, int] = (255, 255, 60)
+    rock_low: tuple[int, int, int] = (100, 90, 0)
+    rock_high: tuple[int, int, int] = (255, 255, 70)
     # Perspective calibration: image points of a 1 m grid square and the map scale.
     source_points: tuple[tuple[float, float], ...] = ((14, 140), (301, 140), (200, 96), (118, 96))
     grid_square_px: float = 10.0  # [px] size of 1 m in the warped image
     bottom_offset_px: float = 6.0  # [px] warped image rows between image bottom and grid square
+    grid_near_edge: float = 0.83  # [m] calibration square's near edge ahead of the rover origin
+    # Camera model (sim-facts §1): pinhole, principal point at the image centre.
+    focal_px: float = 114.25  # [px] 160 / 2 / tan(35 deg)
+    camera_forward: float = 0.4287  # [m] camera ahead of the rover origin
+    camera_mount_height: float = 0.2391  # [m] camera above the rover origin
+    origin_below_ground: float = 0.0247  # [m] rover origin under the floor
+    # Ground warp: "model" = the camera model at the frame's pitch and roll; "calibrated" = the
+    # source_points transform with the model's tilt correction (identical to it at zero tilt).
+    # On the Udacity test_dataset "model" wins: 23.5% mapped at 98.5% fidelity against 9.2% at 100%
+    # (the calibrated transform puts the horizon 1 px low, which ruins the far field).
+    geometry: str = "model"
+    pose_aware: bool = True  # correct the warp for the frame's pitch and roll
+    tilt_quantum: float = 0.05  # [deg] pitch/roll step of the cached homographies; 0 = exact, no cache
+    max_tilt: float = 3.0  # [deg] frames tilted more than this are not mapped
+    map_range: float = 16.0  # [m] ground farther from the rover origin is not mapped
+    map_stride: int = 2  # [px] map every n-th top-down row and column (2: a 0.2 m lattice, as good as 1, 4x cheaper)
+    rock_min_pixels: int = 3  # [px] smallest yellow blob counted as a rock
+    rock_range: float = 10.0  # [m] rocks farther than this are ignored
 
     def __post_init__(self):
         _check_range("perception.terrain", self.terrain_low, self.terrain_high)
         _check_range("perception.rock", self.rock_low, self.rock_high)
         _require(len(self.source_points) == 4, "perception.source_points needs exactly 4 points")
+        _require(all(len(p) == 2 for p in self.source_points), "perception.source_points: each point is [u, v]")
         _require(self.grid_square_px > 0, "perception.grid_square_px must be positive")
+        _require(self.focal_px > 0, "perception.focal_px must be positive")
+        _require(self.camera_mount_height > self.origin_below_ground,
+                 "perception.camera_mount_height must exceed perception.origin_below_ground")
+        _require(self.geometry in ("calibrated", "model"),
+                 f"perception.geometry: {self.geometry!r} is not 'calibrated' or 'model'")
+        _require(self.tilt_quantum >= 0, "perception.tilt_quantum must not be negative")
+        _require(self.max_tilt >= 0, "perception.max_tilt must not be negative")
+        _require(self.map_range > 0, "perception.map_range must be positive")
+        _require(self.map_stride >= 1, "perception.map_stride must be at least 1")
+        _require(self.rock_min_pixels >= 1, "perception.rock_min_pixels must be at least 1")
+        _require(self.rock_range > 0, "perception.rock_range must be positive")
 
 
 @dataclass(frozen=True)
 class MappingConfig:
     world_size: int = 200  # [m] the world map is world_size x world_size cells of 1 m
+    rock_merge_radius: float = 1.5  # [m] sightings this close to a located rock are the same rock
 
     def __post_init__(self):
         _require(self.world_size > 0, "mapping.world_size must be positive")
+        _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ class Controller:
         self.ground_truth = ground_truth
         self.clock = clock
         self.perceiver = Perceiver(config.perception, config.mapping)
-        self.state = RoverState.fresh(config.mapping.world_size)
+        self.state = RoverState.fresh(config.mapping.world_size, config.mapping)
         self.bad_telemetry = 0
         self.last_telemetry: Telemetry | None = None  # the last usable telemetry (for the status)
         self.answered_telemetry: Telemetry | None = None  # the frame just answered; None if it was unusable
@@ -132,9 +132,14 @@ class Controller:
         pose = Pose(telemetry.x, telemetry.y, telemetry.yaw, telemetry.pitch, telemetry.roll)
         perception = self.perceiver.perceive(telemetry.image, pose)
         state.worldmap.add(perception)
+        state.rocks_located = state.worldmap.rock_positions()
         command = decision.decide(state, telemetry, perception, self.config.decision, now)
         command = guard_pickup(command, telemetry)
-        inset1, inset2 = supporting_functions.create_output_images(state.worldmap.image(), perception.vision_image)
+        if not state.sample_positions:
+            state.sample_positions = tuple(zip(telemetry.samples_x, telemetry.samples_y))
+        inset1, inset2 = supporting_functions.create_output_images(
+            state.worldmap.image(), perception.vision_image, self.ground_truth, mission_time=now,
+            detections=state.rocks_located, samples=state.sample_positions, collected=state.samples_collected)
         return encode_command(command, inset1, inset2)
 
 

@@ -1,11 +1,23 @@
 """Camera frame -> navigable / obstacle / rock evidence, in rover and world coordinates.
 
-Pure array functions plus :class:`Perceiver`, which holds what is computed once per
-configuration (the perspective transform). Nothing here knows about the rover's state.
+Geometry (sim-facts §1, §9): body frame X forward, Y left, Z up; the camera sits at body
+(camera_forward, 0, camera_mount_height) and looks along +X; the rover origin is
+``origin_below_ground`` under the floor. Image pixel (u, v) of a camera-frame point
+(X, Y, Z) is u = cx - f·Y/X, v = cy - f·Z/X. Unity pitch (0..360, positive = nose down)
+rotates the body about +Y by +pitch; Unity roll (positive = right side up) about +X by -roll.
+
+Everything that depends only on the configuration is computed once in :class:`Perceiver`:
+the calibrated perspective transform, the rover-frame coordinates of every top-down pixel
+(so distances and angles are table look-ups), the mapping-range mask. Per frame only the
+3x3 tilt correction changes; it is cached for quantised pitch/roll.
+
+Units: rover-frame distances in metres, angles in radians, counter-clockwise (left) positive;
+world cells are 1 m, row = world y (telemetry y, Unity z), col = world x.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -14,6 +26,10 @@ import numpy as np
 from rover.config import MappingConfig, PerceptionConfig
 
 IMAGE_HEIGHT, IMAGE_WIDTH = 160, 320
+TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down view, like the starter's warp
+
+# Class codes of the per-pixel label image; 0 = not in view.
+OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -27,103 +43,340 @@ class Pose:
     roll: float = 0.0  # [deg] 0..360
 
 
+def _empty_cells() -> np.ndarray:
+    return np.empty(0, np.int64)
+
+
 @dataclass
 class Perception:
-    """What one frame shows. Rover-centric polar coordinates: distance [m], angle [rad], left positive."""
+    """What one frame shows.
 
-    vision_image: np.ndarray  # (160, 320, 3) uint8: obstacle, rock, navigable at 255
-    nav_dists: np.ndarray
-    nav_angles: np.ndarray
-    obs_dists: np.ndarray
-    obs_angles: np.ndarray
-    rock_dist: float | None = None  # [m] nearest visible rock
+    The point arrays hold one entry per top-down pixel (a 1/grid_square_px m square of ground),
+    so their sizes measure visible area as the starter's pixel counts did. Distances are metres
+    from the rover origin, angles radians from the rover's heading, left positive.
+    """
+
+    vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
+    nav_dists: np.ndarray  # [m] navigable ground points
+    nav_angles: np.ndarray  # [rad]
+    obs_dists: np.ndarray  # [m] obstacle points (in view, neither terrain nor rock)
+    obs_angles: np.ndarray  # [rad]
+    rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
-    rocks_world: list[tuple[float, float]] = field(default_factory=list)  # this frame's rock positions
-    nav_world: tuple[np.ndarray, np.ndarray] = (np.empty(0, int), np.empty(0, int))  # (x, y) cells
-    obs_world: tuple[np.ndarray, np.ndarray] = (np.empty(0, int), np.empty(0, int))
+    rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
+    nav_cells: np.ndarray = field(default_factory=_empty_cells)  # flat world cell (y·size + x) per mapped point
+    obs_cells: np.ndarray = field(default_factory=_empty_cells)
+    mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
+    labels: np.ndarray | None = field(default=None, repr=False)  # (160, 320) uint8 top-down class codes
 
 
 def color_thresh(image: np.ndarray, low, high) -> np.ndarray:
-    """Binary (0/1 uint8) mask of the pixels within [low, high] in every channel."""
-    return (cv2.inRange(image, np.array(low, np.uint8), np.array(high, np.uint8)) > 0).astype(np.uint8)
+    """Binary (0/1 uint8) mask of the pixels within [low, high] (inclusive) in every channel."""
+    return cv2.inRange(image, np.array(low, np.uint8), np.array(high, np.uint8)) // 255
 
 
-class WorldMap:
-    """Per-cell evidence of navigable ground, obstacles and rocks on the 1 m world grid."""
+def signed_angle(degrees: float) -> float:
+    """Telemetry's 0..360 attitude angle as -180..180 degrees."""
+    return degrees - 360.0 if degrees > 180.0 else degrees
 
-    def __init__(self, size: int = 200):
-        self.size = size
-        self.evidence = np.zeros((size, size, 3), np.float32)  # obstacle, rock, navigable
 
-    def add(self, perception: Perception) -> None:
-        x, y = perception.nav_world
-        np.add.at(self.evidence[..., 2], (y, x), 1.0)
-        x, y = perception.obs_world
-        np.add.at(self.evidence[..., 0], (y, x), 1.0)
-        for rx, ry in perception.rocks_world:
-            if 0 <= int(ry) < self.size and 0 <= int(rx) < self.size:
-                self.evidence[int(ry), int(rx), 1] += 1.0
+def camera_rotation(pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """Level-from-body rotation for Unity pitch/roll in degrees (0..360 accepted), sim-facts §9."""
+    p = math.radians(signed_angle(pitch_deg))
+    r = -math.radians(signed_angle(roll_deg))
+    cp, sp, cr, sr = math.cos(p), math.sin(p), math.cos(r), math.sin(r)
+    about_y = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    about_x = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return about_y @ about_x
 
-    def image(self) -> np.ndarray:
-        """The map as uint8 (row = world y, col = world x): each channel's evidence scaled to 0..255."""
-        out = np.zeros(self.evidence.shape, np.uint8)
-        for c in range(3):
-            top = self.evidence[..., c].max()
-            if top > 0:
-                out[..., c] = np.clip(self.evidence[..., c] * (255.0 / top), 0, 255).astype(np.uint8)
-        return out
+
+def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
+    """Homography from rover-frame ground (forward, left, 1) [m] to image (u, v, 1) [px].
+
+    The ground is the plane origin_below_ground above the rover origin in the level frame;
+    the body (and the camera with it) is tilted by the given pitch and roll about the origin.
+    """
+    rotation = camera_rotation(pitch_deg, roll_deg)
+    camera = rotation @ np.array([config.camera_forward, 0.0, config.camera_mount_height])
+    plane = np.array([[1.0, 0.0, -camera[0]], [0.0, 1.0, -camera[1]],
+                      [0.0, 0.0, config.origin_below_ground - camera[2]]])
+    f = config.focal_px
+    cx, cy = (IMAGE_WIDTH - 1) / 2, (IMAGE_HEIGHT - 1) / 2
+    projection = np.array([[cx, -f, 0.0], [cy, 0.0, -f], [1.0, 0.0, 0.0]])
+    return projection @ rotation.T @ plane
+
+
+def destination_points(config: PerceptionConfig) -> np.ndarray:
+    """Top-down pixels of the calibration square's corners, in source_points order.
+
+    The square (grid_square_px wide) is centred, its near edge bottom_offset_px above the
+    bottom of the top-down view, like the starter's warp.
+    """
+    half = config.grid_square_px / 2
+    bottom = TOP_DOWN_HEIGHT - config.bottom_offset_px
+    centre = TOP_DOWN_WIDTH / 2
+    return np.float32([[centre - half, bottom], [centre + half, bottom],
+                       [centre + half, bottom - 2 * half], [centre - half, bottom - 2 * half]])
+
+
+def top_down_to_ground(config: PerceptionConfig) -> np.ndarray:
+    """Affine (as 3x3) from top-down pixel (col, row, 1) to rover-frame ground (forward, left, 1) [m]."""
+    scale = config.grid_square_px
+    origin_row = TOP_DOWN_HEIGHT - config.bottom_offset_px + config.grid_near_edge * scale
+    origin_col = TOP_DOWN_WIDTH / 2
+    return np.array([[0.0, -1.0 / scale, origin_row / scale],
+                     [-1.0 / scale, 0.0, origin_col / scale],
+                     [0.0, 0.0, 1.0]])
+
+
+def calibrated_warp(config: PerceptionConfig) -> np.ndarray:
+    """The calibrated perspective transform: image pixel -> top-down pixel (zero pitch and roll)."""
+    return cv2.getPerspectiveTransform(np.float32(config.source_points), destination_points(config))
+
+
+def image_to_ground(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
+    """Homography image (u, v, 1) -> rover-frame ground (forward, left, 1) [m] for a tilted frame.
+
+    ``calibrated`` mode composes the calibrated warp with the camera model's tilt correction
+    (tilted image -> ground -> level image), so at zero pitch and roll it *is* the calibration;
+    otherwise the camera model alone is used.
+    """
+    tilted = np.linalg.inv(ground_to_image(config, pitch_deg, roll_deg))
+    if config.geometry == "model":
+        homography = tilted
+    else:
+        level = ground_to_image(config)
+        homography = top_down_to_ground(config) @ calibrated_warp(config) @ level @ tilted
+    return homography / homography[2, 2]
+
+
+def to_polar(forward: np.ndarray, left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rover-frame points [m] -> (distance [m], angle [rad], left positive)."""
+    return np.hypot(forward, left), np.arctan2(left, forward)
+
+
+def rover_to_world(forward: np.ndarray, left: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """Rotate rover-frame points [m] by the yaw and translate by the position: world (x, y) [m]."""
+    yaw = math.radians(pose.yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return pose.x + forward * c - left * s, pose.y + forward * s + left * c
+
+
+def world_to_rover(x: np.ndarray, y: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`rover_to_world`: world (x, y) [m] -> rover-frame (forward, left) [m]."""
+    yaw = math.radians(pose.yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = x - pose.x, y - pose.y
+    return dx * c + dy * s, -dx * s + dy * c
 
 
 class Perceiver:
-    """Applies the configured thresholds and ground warp to camera frames."""
+    """Applies the configured thresholds and the pose-aware ground warp to camera frames."""
 
     def __init__(self, config: PerceptionConfig, mapping: MappingConfig | None = None):
         self.config = config
         self.world_size = (mapping or MappingConfig()).world_size
-        half = config.grid_square_px / 2
-        bottom = IMAGE_HEIGHT - config.bottom_offset_px
-        destination = np.float32([
-            [IMAGE_WIDTH / 2 - half, bottom], [IMAGE_WIDTH / 2 + half, bottom],
-            [IMAGE_WIDTH / 2 + half, bottom - 2 * half], [IMAGE_WIDTH / 2 - half, bottom - 2 * half],
-        ])
-        self.warp = cv2.getPerspectiveTransform(np.float32(config.source_points), destination)
-        self.view_mask = cv2.warpPerspective(np.ones((IMAGE_HEIGHT, IMAGE_WIDTH), np.uint8), self.warp,
-                                             (IMAGE_WIDTH, IMAGE_HEIGHT))
+        self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
+        self._rock = (np.array(config.rock_low, np.uint8), np.array(config.rock_high, np.uint8))
+        self._td_to_ground = top_down_to_ground(config)
+        rows, cols = np.mgrid[0:TOP_DOWN_HEIGHT, 0:TOP_DOWN_WIDTH]
+        self._forward = ((self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]).ravel()).astype(np.float32)
+        self._left = ((self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]).ravel()).astype(np.float32)
+        dists, angles = to_polar(self._forward, self._left)
+        self._dists, self._angles = dists.astype(np.float32), angles.astype(np.float32)
+        lattice = (rows % config.map_stride == 0) & (cols % config.map_stride == 0)
+        self._in_range = (dists <= config.map_range) & lattice.ravel()
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._label_lut = np.zeros(256, np.uint8)
+        self._label_lut[[0, 1, 2, 3]] = (OBSTACLE, ROCK, NAVIGABLE, NAVIGABLE)  # bit 0 rock, bit 1 terrain
 
-    def _rover_coords(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ys, xs = mask.nonzero()
-        scale = self.config.grid_square_px
-        return (IMAGE_HEIGHT - ys).astype(np.float32) / scale, (IMAGE_WIDTH / 2 - xs).astype(np.float32) / scale
+    def homographies(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """(image -> ground [m], top-down -> image) for the pose's pitch and roll, cached when quantised."""
+        step = self.config.tilt_quantum
+        pitch, roll = signed_angle(pose.pitch), signed_angle(pose.roll)
+        if not self.config.pose_aware:
+            pitch = roll = 0.0
+        key = (round(pitch / step), round(roll / step)) if step > 0 else None
+        cached = self._cache.get(key) if key is not None else None
+        if cached is not None:
+            return cached
+        if key is not None:
+            pitch, roll = key[0] * step, key[1] * step
+        to_ground = image_to_ground(self.config, pitch, roll)
+        result = (to_ground, np.linalg.inv(to_ground) @ self._td_to_ground)
+        if key is not None:
+            if len(self._cache) >= 4096:
+                self._cache.clear()
+            self._cache[key] = result
+        return result
 
-    def _to_world(self, fwd: np.ndarray, left: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-        yaw = np.radians(pose.yaw)
-        wx = pose.x + fwd * np.cos(yaw) - left * np.sin(yaw)
-        wy = pose.y + fwd * np.sin(yaw) + left * np.cos(yaw)
-        xi, yi = wx.astype(int), wy.astype(int)
-        keep = (xi >= 0) & (xi < self.world_size) & (yi >= 0) & (yi < self.world_size)
-        return xi[keep], yi[keep]
+    def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
+        """The camera image warped to the top-down view for this pose (for display)."""
+        _, td_to_image = self.homographies(pose)
+        return cv2.warpPerspective(image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
+                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
 
     def perceive(self, image: np.ndarray, pose: Pose) -> Perception:
+        """Classify one (160, 320, 3) RGB uint8 frame taken at ``pose``."""
         cfg = self.config
-        warped = cv2.warpPerspective(image, self.warp, (IMAGE_WIDTH, IMAGE_HEIGHT))
-        nav = color_thresh(warped, cfg.terrain_low, cfg.terrain_high)
-        rock = color_thresh(warped, cfg.rock_low, cfg.rock_high)
-        obs = (1 - nav) * self.view_mask
-        vision = np.dstack([obs, rock, nav]) * np.uint8(255)
-        nav_fwd, nav_left = self._rover_coords(nav)
-        obs_fwd, obs_left = self._rover_coords(obs)
+        to_ground, td_to_image = self.homographies(pose)
+        terrain = cv2.inRange(image, *self._terrain)
+        rock = cv2.inRange(image, *self._rock)
+        # Image labels without a per-pixel branch: terrain bit 1, rock bit 0, +1 so 0 means "outside".
+        bits = cv2.bitwise_or(cv2.bitwise_and(terrain, 2), cv2.bitwise_and(rock, 1))
+        labels_image = cv2.LUT(bits, self._label_lut)
+        labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
+                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
+        flat = labels.ravel()
+        nav_idx = np.flatnonzero(flat == NAVIGABLE)
+        obs_idx = np.flatnonzero(flat == OBSTACLE)
+        vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
-            nav_dists=np.hypot(nav_fwd, nav_left), nav_angles=np.arctan2(nav_left, nav_fwd),
-            obs_dists=np.hypot(obs_fwd, obs_left), obs_angles=np.arctan2(obs_left, obs_fwd),
-            nav_world=self._to_world(nav_fwd, nav_left, pose), obs_world=self._to_world(obs_fwd, obs_left, pose),
+            nav_dists=self._dists[nav_idx], nav_angles=self._angles[nav_idx],
+            obs_dists=self._dists[obs_idx], obs_angles=self._angles[obs_idx],
+            labels=labels,
         )
-        if rock.any():
-            r_fwd, r_left = self._rover_coords(rock)
-            dists = np.hypot(r_fwd, r_left)
-            i = int(np.argmin(dists))
-            perception.rock_dist = float(dists[i])
-            perception.rock_angle = float(np.arctan2(r_left[i], r_fwd[i]))
-            rx, ry = self._to_world(r_fwd[i:i + 1], r_left[i:i + 1], pose)
-            perception.rocks_world = [(float(a), float(b)) for a, b in zip(rx, ry)]
+        tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
+        if tilt <= cfg.max_tilt:
+            perception.mapped = True
+            perception.nav_cells = self._world_cells(nav_idx[self._in_range[nav_idx]], pose)
+            perception.obs_cells = self._world_cells(obs_idx[self._in_range[obs_idx]], pose)
+        if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
+            self._locate_rocks(rock, to_ground, pose, perception)
         return perception
+
+    def _world_cells(self, idx: np.ndarray, pose: Pose) -> np.ndarray:
+        """Flat world cell index (y·size + x) of the top-down pixels ``idx``, off-map ones dropped."""
+        wx, wy = rover_to_world(self._forward[idx], self._left[idx], pose)
+        xi, yi = np.floor(wx).astype(np.int64), np.floor(wy).astype(np.int64)
+        size = self.world_size
+        keep = (xi >= 0) & (xi < size) & (yi >= 0) & (yi < size)
+        return yi[keep] * size + xi[keep]
+
+    def _locate_rocks(self, rock: np.ndarray, to_ground: np.ndarray, pose: Pose, perception: Perception) -> None:
+        """Each yellow blob's base (its lowest row, at its centroid column) projected onto the ground."""
+        count, _, stats, centroids = cv2.connectedComponentsWithStats(rock, connectivity=8)
+        # The homography's w changes sign at the horizon; the image's bottom centre is ground in front.
+        front = to_ground[2] @ np.array([(IMAGE_WIDTH - 1) / 2, IMAGE_HEIGHT - 1, 1.0])
+        best = None
+        for label in range(1, count):
+            if stats[label, cv2.CC_STAT_AREA] < self.config.rock_min_pixels:
+                continue
+            base_v = stats[label, cv2.CC_STAT_TOP] + stats[label, cv2.CC_STAT_HEIGHT] - 0.5
+            u = centroids[label, 0]
+            g = to_ground @ np.array([u, base_v, 1.0])
+            if g[2] * front <= 0:
+                continue
+            forward, left = g[0] / g[2], g[1] / g[2]
+            dist, angle = to_polar(np.float64(forward), np.float64(left))
+            if dist > self.config.rock_range:
+                continue
+            wx, wy = rover_to_world(forward, left, pose)
+            perception.rocks_world.append((float(wx), float(wy)))
+            if best is None or dist < best[0]:
+                best = (float(dist), float(angle))
+        if best is not None:
+            perception.rock_dist, perception.rock_angle = best
+
+
+@dataclass
+class LocatedRock:
+    """A rock seen one or more times; its position is the mean of its sightings."""
+
+    x: float  # [m] world x
+    y: float  # [m] world y
+    sightings: int = 1
+
+
+class WorldMap:
+    """Per-cell evidence of navigable ground, obstacles and rocks on the 1 m world grid.
+
+    ``evidence[..., 0]`` obstacle, ``[..., 1]`` rock, ``[..., 2]`` navigable, row = world y,
+    col = world x. Each mapped frame adds, for every cell it sees, the *share* of that cell's
+    visible ground points that were navigable to the navigable channel and the rest to the
+    obstacle channel: one frame is worth one vote per cell, so the two channels are in the
+    same unit (frames) and compare directly. A cell is navigable when its navigable evidence
+    is positive and at least its obstacle evidence; obstacle when obstacle evidence is larger;
+    unknown when neither channel has evidence.
+    """
+
+    def __init__(self, size: int = 200, mapping: MappingConfig | None = None):
+        self.size = size
+        self.mapping = mapping or MappingConfig(world_size=size)
+        # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
+        self._planes = np.zeros((3, size, size), np.float32)
+        self.evidence = self._planes.transpose(1, 2, 0)
+        self.rocks: list[LocatedRock] = []
+
+    def add(self, perception: Perception) -> None:
+        """Accumulate one frame's evidence and merge its rock sightings."""
+        nav_cells, obs_cells = perception.nav_cells, perception.obs_cells
+        parts = [cells for cells in (nav_cells, obs_cells) if cells.size]
+        if parts:
+            # Count within the span of cells this frame touches, not the whole map.
+            low = min(int(cells.min()) for cells in parts)
+            high = max(int(cells.max()) for cells in parts) + 1
+            nav = np.bincount(nav_cells - low, minlength=high - low)
+            obs = np.bincount(obs_cells - low, minlength=high - low)
+            total = nav + obs
+            seen = np.flatnonzero(total)
+            share = nav[seen] / total[seen]
+            self._planes[2].reshape(-1)[seen + low] += share
+            self._planes[0].reshape(-1)[seen + low] += 1.0 - share
+        for x, y in perception.rocks_world:
+            self.add_rock(x, y)
+
+    def add_rock(self, x: float, y: float) -> None:
+        """Merge a sighting [m] into the nearest located rock within rock_merge_radius, else add one."""
+        xi, yi = int(math.floor(x)), int(math.floor(y))
+        if 0 <= xi < self.size and 0 <= yi < self.size:
+            self.evidence[yi, xi, 1] += 1.0
+        radius = self.mapping.rock_merge_radius
+        nearest = min(self.rocks, key=lambda r: (r.x - x) ** 2 + (r.y - y) ** 2, default=None)
+        if nearest is not None and (nearest.x - x) ** 2 + (nearest.y - y) ** 2 <= radius * radius:
+            n = nearest.sightings
+            nearest.x = (nearest.x * n + x) / (n + 1)
+            nearest.y = (nearest.y * n + y) / (n + 1)
+            nearest.sightings = n + 1
+        else:
+            self.rocks.append(LocatedRock(x, y))
+
+    def rock_positions(self, min_sightings: int = 1) -> list[tuple[float, float]]:
+        """World (x, y) [m] of the located rocks seen at least ``min_sightings`` times."""
+        return [(r.x, r.y) for r in self.rocks if r.sightings >= min_sightings]
+
+    def navigable_mask(self) -> np.ndarray:
+        """(size, size) bool, row = y: navigable evidence > 0 and >= obstacle evidence."""
+        nav, obs = self.evidence[..., 2], self.evidence[..., 0]
+        return (nav > 0) & (nav >= obs)
+
+    def obstacle_mask(self) -> np.ndarray:
+        """(size, size) bool, row = y: obstacle evidence exceeds navigable evidence."""
+        return self.evidence[..., 0] > self.evidence[..., 2]
+
+    def known_mask(self) -> np.ndarray:
+        """(size, size) bool, row = y: any navigable or obstacle evidence (the rest is unknown)."""
+        return (self.evidence[..., 0] > 0) | (self.evidence[..., 2] > 0)
+
+    def confidence(self) -> np.ndarray:
+        """(size, size) float32 frames' worth of evidence per cell (navigable + obstacle)."""
+        return self.evidence[..., 0] + self.evidence[..., 2]
+
+    def image(self) -> np.ndarray:
+        """The map as uint8 (200, 200, 3), row = world y, col = world x; channels obstacle, rock, navigable.
+
+        Only the winning class of a cell is drawn (brightness 1..255 = its evidence relative to
+        the channel's maximum), so :func:`rover.supporting_functions.navigable_cells` on this
+        image gives exactly :meth:`navigable_mask`.
+        """
+        obs, rock, nav = self._planes
+        masks = (cv2.compare(obs, nav, cv2.CMP_GT),
+                 cv2.compare(rock, 0.0, cv2.CMP_GT),
+                 cv2.bitwise_and(cv2.compare(nav, obs, cv2.CMP_GE), cv2.compare(nav, 0.0, cv2.CMP_GT)))
+        channels = []
+        for values, mask in zip((obs, rock, nav), masks):
+            top = float(values.max())
+            scaled = cv2.convertScaleAbs(values, alpha=254.0 / top if top > 0 else 0.0, beta=1.0)
+            channels.append(cv2.bitwise_and(scaled, mask))
+        return cv2.merge(channels)

@@ -1,0 +1,99 @@
+"""Mapping metrics and the inset images, on small hand-computed maps."""
+
+from __future__ import annotations
+
+import base64
+
+import cv2
+import numpy as np
+import pytest
+
+from rover.supporting_functions import (
+    create_output_images, inset_image1, inset_image2, located_samples, map_metrics, navigable_cells, rocks_located,
+)
+
+
+def small_map() -> tuple[np.ndarray, np.ndarray]:
+    """A 4x4 map: navigable evidence in 4 cells (one of them beaten by obstacle evidence)."""
+    image = np.zeros((4, 4, 3), np.uint8)
+    image[0, 0, 2] = 10  # navigable, truly navigable
+    image[0, 1, 2] = 200  # navigable, truly navigable
+    image[1, 1, 2] = 5  # navigable, NOT truly navigable
+    image[2, 2, 2], image[2, 2, 0] = 3, 9  # obstacle wins: not counted
+    image[3, 3, 0] = 50  # obstacle only
+    truth = np.zeros((4, 4), np.uint8)
+    truth[0, 0] = truth[0, 1] = truth[2, 2] = truth[3, 0] = truth[3, 3] = 255  # 5 navigable cells
+    return image, truth
+
+
+def test_metrics_match_hand_computation():
+    image, truth = small_map()
+    assert navigable_cells(image).sum() == 3
+    metrics = map_metrics(image, truth)
+    assert metrics.mapped_pct == pytest.approx(100 * 2 / 5)  # 2 of the 5 true cells found
+    assert metrics.fidelity_pct == pytest.approx(100 * 2 / 3)  # 2 of the 3 claimed cells right
+
+
+def test_metrics_accept_a_three_channel_ground_truth_and_an_empty_map():
+    image, truth = small_map()
+    assert map_metrics(image, np.dstack([truth] * 3)) == map_metrics(image, truth)
+    empty = map_metrics(np.zeros_like(image), truth)
+    assert empty.mapped_pct == 0.0 and empty.fidelity_pct == 0.0
+
+
+def test_navigable_ties_go_to_navigable():
+    image = np.zeros((1, 2, 3), np.uint8)
+    image[0, 0, 2] = image[0, 0, 0] = 7
+    image[0, 1, 0] = 7
+    assert navigable_cells(image).tolist() == [[True, False]]
+
+
+def test_rocks_located_within_three_metres():
+    samples = [(10.0, 10.0), (50.0, 50.0), (80.0, 20.0)]
+    detections = [(12.9, 10.0), (50.0, 53.0), (0.0, 0.0)]  # 2.9 m: located; exactly 3 m: not (strict <)
+    assert located_samples(detections, samples).tolist() == [True, False, False]
+    assert rocks_located(detections, samples) == 1
+    assert rocks_located([], samples) == 0
+    assert rocks_located(detections, []) == 0
+
+
+def decode(b64: str) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(base64.b64decode(b64), np.uint8), cv2.IMREAD_COLOR)
+
+
+def test_inset1_is_north_up_with_truth_and_text():
+    world = np.zeros((200, 200, 3), np.uint8)
+    world[5, 100, 2] = 255  # navigable cell near world y = 0 (south)
+    truth = np.zeros((200, 200), np.uint8)
+    truth[5, 150] = 255
+    inset = inset_image1(world, truth, mission_time=12.34, located=1, collected=0)
+    assert inset.dtype == np.uint8 and inset.shape == (200, 200, 3)
+    assert inset[194, 100, 2] == 255  # flipped: world y 5 is near the bottom row
+    assert inset[194, 150, 1] in (127, 128)  # ground truth at half strength in green
+    plain = inset_image1(world, truth, mission_time=12.34, located=1, collected=0)
+    assert np.array_equal(inset, plain)  # deterministic
+    assert inset[:95, :80].max() == 255  # the text block at the top left
+
+
+def test_located_samples_are_marked():
+    world = np.zeros((200, 200, 3), np.uint8)
+    inset = inset_image1(world, samples=[(150.0, 60.0), (180.0, 150.0)], located_mask=[True, False])
+    assert inset[199 - 60, 150].tolist() == [255, 255, 255]
+    assert inset[199 - 150, 180].tolist() == [0, 0, 0]
+
+
+def test_create_output_images_are_jpeg_of_the_right_size():
+    world = np.zeros((200, 200, 3), np.uint8)
+    vision = np.zeros((160, 320, 3), np.uint8)
+    vision[100:, :, 2] = 255
+    one, two = create_output_images(world, vision, np.zeros((200, 200), np.uint8), mission_time=3.0,
+                                    detections=[(10.0, 10.0)], samples=[(11.0, 11.0)], collected=1)
+    assert decode(one).shape == (200, 200, 3)
+    second = decode(two)
+    assert second.shape == (160, 320, 3)
+    assert second[130, 10, 0] > 200 and second[30, 10, 0] < 30  # BGR: blue navigable at the bottom
+
+
+def test_inset2_converts_to_uint8():
+    assert inset_image2(np.full((2, 2, 3), 300.0)).dtype == np.uint8
+    assert inset_image2(np.full((2, 2, 3), 300.0)).max() == 255

@@ -1,0 +1,210 @@
+"""Perception on real calibration frames and on the camera model's own geometry."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rover.config import MappingConfig, PerceptionConfig
+from rover.perception import (
+    NAVIGABLE, OBSTACLE, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh, destination_points,
+    ground_to_image, image_to_ground, rover_to_world, to_polar, top_down_to_ground, world_to_rover,
+)
+from rover.supporting_functions import navigable_cells
+
+CONFIG = PerceptionConfig()
+
+
+def load_rgb(path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+
+
+def apply(homography: np.ndarray, points) -> np.ndarray:
+    return cv2.perspectiveTransform(np.float64(points).reshape(-1, 1, 2), homography).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("name", ["example_rock1.jpg", "example_rock2.jpg"])
+def test_rock_threshold_finds_the_rock(calibration_dir, name):
+    image = load_rgb(calibration_dir / name)
+    mask = color_thresh(image, CONFIG.rock_low, CONFIG.rock_high)
+    assert mask.sum() > 100  # the sample is a blob of a few hundred pixels
+    ys, xs = mask.nonzero()
+    assert xs.max() - xs.min() < 40 and ys.max() - ys.min() < 40  # one compact blob, not scattered noise
+    perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
+    assert perception.rock_dist is not None and 0.9 < perception.rock_dist < 1.6  # about 1.2 m ahead
+    assert abs(perception.rock_angle) < math.radians(5)  # straight ahead in both images
+    assert len(perception.rocks_world) == 1
+
+
+@pytest.mark.parametrize("name", ["example_grid1.jpg", "example_grid2.jpg"])
+def test_no_rock_in_the_grid_images(calibration_dir, name):
+    image = load_rgb(calibration_dir / name)
+    assert color_thresh(image, CONFIG.rock_low, CONFIG.rock_high).sum() == 0
+    perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
+    assert perception.rock_dist is None and perception.rocks_world == []
+
+
+def test_terrain_threshold_separates_floor_from_walls(calibration_dir):
+    image = load_rgb(calibration_dir / "example_grid1.jpg")
+    terrain = color_thresh(image, CONFIG.terrain_low, CONFIG.terrain_high)
+    assert terrain[130:160].mean() > 0.9  # the floor in front of the rover
+    assert terrain[:60].mean() < 0.05  # walls and sky
+
+
+def test_calibrated_grid_square_warps_to_ten_pixel_square():
+    corners = apply(calibrated_warp(CONFIG), CONFIG.source_points)
+    sides = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
+    np.testing.assert_allclose(sides, 10.0, atol=1e-6)
+    np.testing.assert_allclose(corners, destination_points(CONFIG), atol=1e-6)
+
+
+def test_real_grid_warps_to_ten_pixel_cells(calibration_dir):
+    """Warped example_grid1: the longitudinal lines are 10 px (1 m) apart and the far transverse line
+    lies 10 px beyond the near one (row 154, where the view begins)."""
+    image = load_rgb(calibration_dir / "example_grid1.jpg")
+    warped = cv2.warpPerspective(image, calibrated_warp(CONFIG), (320, 160)).astype(float).mean(axis=2)
+    across = warped[140:150, 145:175].mean(axis=0)
+    dark_columns = np.sort(np.argsort(across)[:2]) + 145
+    assert abs(np.diff(dark_columns)[0] - 10) <= 1
+    along = warped[130:152, 157:163].mean(axis=1)
+    assert abs(int(np.argmin(along)) + 130 - 144) <= 1
+
+
+def test_pose_aware_homography_reduces_to_calibration_at_zero_tilt():
+    calibrated = dataclasses.replace(CONFIG, geometry="calibrated")
+    perceiver = Perceiver(calibrated)
+    to_ground, _ = perceiver.homographies(Pose(0.0, 0.0, 0.0, 0.0, 0.0))
+    expected = top_down_to_ground(calibrated) @ calibrated_warp(calibrated)
+    np.testing.assert_allclose(to_ground, expected / expected[2, 2], atol=1e-12)
+    tilted, _ = perceiver.homographies(Pose(0.0, 0.0, 0.0, 2.0, 358.0))
+    assert np.abs(tilted - to_ground).max() > 1e-3  # and does correct tilted frames
+
+
+def test_camera_model_agrees_with_calibration_at_zero_tilt():
+    """The shipped model-based warp maps the calibration square to within 0.35 m everywhere on it."""
+    model_ground = apply(image_to_ground(CONFIG), CONFIG.source_points)
+    calibrated_ground = apply(top_down_to_ground(CONFIG) @ calibrated_warp(CONFIG), CONFIG.source_points)
+    assert np.abs(model_ground - calibrated_ground).max() < 0.1  # [m]: 1 px of the 10 px/m top-down view
+
+
+def test_ground_to_image_matches_the_pinhole_facts():
+    """sim-facts §1: ground d m ahead of the camera, l m right -> v = 79.5 + f·h/d, u = 159.5 + f·l/d."""
+    h = CONFIG.camera_mount_height - CONFIG.origin_below_ground
+    d, l = 2.0, 0.5
+    u, v = apply(ground_to_image(CONFIG), [(CONFIG.camera_forward + d, -l)])[0]
+    assert u == pytest.approx(159.5 + CONFIG.focal_px * l / d)
+    assert v == pytest.approx(79.5 + CONFIG.focal_px * h / d)
+
+
+def test_attitude_sign_conventions():
+    """Nose down (small positive pitch) moves ground points up the image; right side up (small positive
+    roll) turns the view clockwise, so left ground points move up the image relative to right ones."""
+    far = [(10.0, 0.0)]
+    level_v = apply(ground_to_image(CONFIG), far)[0, 1]
+    assert apply(ground_to_image(CONFIG, pitch_deg=2.0), far)[0, 1] < level_v
+    assert apply(ground_to_image(CONFIG, pitch_deg=358.0), far)[0, 1] > level_v
+    left, right = apply(ground_to_image(CONFIG, roll_deg=2.0), [(5.0, 2.0), (5.0, -2.0)])
+    level_left, level_right = apply(ground_to_image(CONFIG), [(5.0, 2.0), (5.0, -2.0)])
+    assert left[1] - right[1] < level_left[1] - level_right[1] - 0.5
+
+
+angles = st.floats(-4.0, 4.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(pitch=angles, roll=angles, forward=st.floats(1.0, 15.0), left=st.floats(-6.0, 6.0))
+def test_image_ground_round_trip(pitch, roll, forward, left):
+    pitch_u, roll_u = pitch % 360.0, roll % 360.0  # telemetry's 0..360
+    pixel = apply(ground_to_image(CONFIG, pitch_u, roll_u), [(forward, left)])
+    back = apply(image_to_ground(CONFIG, pitch_u, roll_u), pixel)[0]
+    np.testing.assert_allclose(back, (forward, left), rtol=1e-7, atol=1e-7)
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=st.floats(0, 200), y=st.floats(0, 200), yaw=st.floats(0, 360),
+       forward=st.floats(-20, 20), left=st.floats(-20, 20))
+def test_rover_world_round_trip(x, y, yaw, forward, left):
+    pose = Pose(x, y, yaw)
+    wx, wy = rover_to_world(np.float64(forward), np.float64(left), pose)
+    back = world_to_rover(wx, wy, pose)
+    np.testing.assert_allclose(back, (forward, left), atol=1e-9)
+    dist, angle = to_polar(np.float64(forward), np.float64(left))
+    assert dist == pytest.approx(math.hypot(wx - x, wy - y), abs=1e-9)
+    if dist > 1e-6:  # the angle is measured CCW from the heading: world bearing = yaw + angle
+        bearing = math.degrees(math.atan2(wy - y, wx - x))
+        assert (bearing - yaw - math.degrees(angle) + 180) % 360 - 180 == pytest.approx(0, abs=1e-6)
+
+
+def test_yaw_90_points_along_world_y():
+    wx, wy = rover_to_world(np.float64(3.0), np.float64(1.0), Pose(50.0, 60.0, 90.0))
+    assert (wx, wy) == (pytest.approx(49.0), pytest.approx(63.0))
+
+
+def test_perceive_outputs_on_a_real_frame(dataset_dir):
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    perception = Perceiver(CONFIG).perceive(image, Pose(99.67, 85.59, 56.83, 0.0002, 0.0))
+    assert perception.vision_image.shape == (160, 320, 3) and perception.vision_image.dtype == np.uint8
+    assert perception.nav_dists.size > 1000 and perception.obs_dists.size > 1000
+    assert perception.nav_dists.min() > CONFIG.camera_forward  # the camera cannot see under itself
+    assert np.all(np.abs(perception.nav_angles) < math.radians(60))  # within the 109 deg horizontal FOV
+    assert perception.mapped and perception.nav_cells.size and perception.obs_cells.size
+    labels = perception.labels
+    assert np.array_equal(perception.vision_image[..., 2] > 0, labels == NAVIGABLE)
+    assert np.array_equal(perception.vision_image[..., 0] > 0, labels == OBSTACLE)
+
+
+def test_extreme_tilt_is_not_mapped(dataset_dir):
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    perceiver = Perceiver(CONFIG)
+    for pitch, roll in ((CONFIG.max_tilt + 1, 0.0), (0.0, 360.0 - CONFIG.max_tilt - 1)):
+        perception = perceiver.perceive(image, Pose(100.0, 100.0, 0.0, pitch, roll))
+        assert not perception.mapped and perception.nav_cells.size == 0
+        assert perception.nav_dists.size > 0  # decision still gets the view
+
+
+def test_world_map_accumulates_shares_not_overwrites():
+    world = WorldMap(10, MappingConfig(world_size=10))
+    cell = 3 * 10 + 4  # (x 4, y 3)
+
+    def frame(nav: int, obs: int) -> Perception:
+        empty = np.empty(0)
+        return Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
+                          nav_cells=np.full(nav, cell), obs_cells=np.full(obs, cell))
+
+    world.add(frame(nav=3, obs=1))  # 0.75 navigable, 0.25 obstacle
+    world.add(frame(nav=0, obs=4))  # 1.0 obstacle
+    assert world.evidence[3, 4, 2] == pytest.approx(0.75) and world.evidence[3, 4, 0] == pytest.approx(1.25)
+    assert world.obstacle_mask()[3, 4] and not world.navigable_mask()[3, 4]
+    world.add(frame(nav=2, obs=0))
+    assert world.navigable_mask()[3, 4]  # 1.75 >= 1.25
+    assert world.known_mask().sum() == 1
+
+    assert np.array_equal(navigable_cells(world.image()), world.navigable_mask())
+
+
+def test_world_map_image_matches_masks_on_random_evidence():
+    rng = np.random.default_rng(7)
+    world = WorldMap(50, MappingConfig(world_size=50))
+    world.evidence[..., 0] = rng.choice([0.0, 0.001, 0.5, 3.0, 40.0], size=(50, 50))
+    world.evidence[..., 2] = rng.choice([0.0, 0.001, 0.5, 3.0, 40.0], size=(50, 50))
+    image = world.image()
+
+    assert image.dtype == np.uint8 and image.shape == (50, 50, 3)
+    assert np.array_equal(navigable_cells(image), world.navigable_mask())
+    assert np.array_equal(image[..., 0] > 0, world.obstacle_mask())
+
+
+def test_rock_sightings_merge():
+    world = WorldMap(200)
+    for x, y in [(10.0, 10.0), (10.5, 10.2), (9.8, 9.9), (30.0, 30.0)]:
+        world.add_rock(x, y)
+    positions = world.rock_positions()
+    assert len(positions) == 2
+    assert positions[0] == (pytest.approx(10.1), pytest.approx(10.0333, abs=1e-3))
+    assert world.rock_positions(min_sightings=2) == [positions[0]]
