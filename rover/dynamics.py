@@ -1,0 +1,258 @@
+"""Rover physics: the simulator's command handling and motion as a pure step function.
+
+The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour cannot be
+reproduced analytically (sim-facts §8), so this model follows what was measured instead: the
+acceleration table by speed band, the coasting deceleration, the speed caps, the steering law
+with a kinematic bicycle yaw rate, and the exact turn-in-place and fixed-turn rules read from
+the C# sources. Walls and boulders stop the body on contact. :func:`transition` advances one
+physics step (0.02 s) and returns a new :class:`BodyState`; nothing is mutated.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from rover.world import World
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Physical constants of the simulated rover (sim-facts §2, §3); [E] marks this model's estimates."""
+
+    physics_dt: float = 0.02  # [s] Unity fixed timestep
+    max_forward_speed: float = 5.0  # [m/s] moveSpeed
+    max_reverse_speed: float = 2.0  # [m/s] maxReverseSpeed, the cap whenever throttle < 0
+    # Measured acceleration at throttle 1 on flat ground: (upper edge of speed band [m/s], accel [m/s^2]).
+    accel_bands: tuple[tuple[float, float], ...] = (
+        (1.0, 0.85), (2.0, 0.78), (3.0, 0.71), (4.0, 0.60), (4.8, 0.45), (math.inf, 0.30))  # last band [E]
+    traction_limit: float = 4.0  # [m/s^2] [E] most the tyres transmit, drive or brake
+    coast_decel: float = 0.28  # [m/s^2] measured, throttle = brake = 0
+    brake_decel: float = 4.0  # [m/s^2] [E] friction-limited, reached at brake >= 1, proportional below
+    max_steer: float = 15.0  # [deg] maxSteering; commands are clamped to +-this
+    wheel_angle_at_rest: float = 15.0  # [deg] front wheel angle at full steer, standstill
+    wheel_angle_at_top_speed: float = 5.0  # [deg] ... at max_forward_speed
+    wheelbase: float = 0.722  # [m]
+    track: float = 0.792  # [m]
+    turn_in_place_rate: float = 45.0  # [deg/s] hRotateSpeed at full steer
+    turn_in_place_max_speed_sq: float = 0.1  # [m^2/s^2] horizontal speed^2 below which it may start
+    speed_report_threshold: float = 0.01  # [m/s] reported speed is 0 below this
+    origin_below_ground: float = 0.0247  # [m] [E] suspension fully compressed
+    camera_ahead: float = 0.4287  # [m] fpsPosition z
+    camera_up: float = 0.2391  # [m] fpsPosition y
+    wheel_ahead: float = 0.3861  # [m] front axle
+    wheel_behind: float = 0.336  # [m] rear axle
+    body_front: float = 0.535  # [m] [E] footprint incl. wheels, ahead of the origin
+    body_rear: float = 0.485  # [m] [E] footprint behind the origin
+    body_half_width: float = 0.425  # [m] [E] half of the ~0.85 m footprint width
+    accel_pitch: float = 0.3  # [deg per m/s^2] [E] nose-up per unit forward acceleration
+    accel_pitch_lag: float = 0.2  # [s] [E] time constant of that pitch
+    near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
+    near_sample_radius: float = 0.58  # [m] [E] horizontal reach of the capsule test incl. rock radius
+    pickup_phases: tuple[float, ...] = (1.0, 1.5, 1.5, 1.5, 1.5, 3.0)  # [s] the coroutine's waits
+    pickup_grab_time: float = 2.5  # [s] sample jumps to the arm
+    pickup_stow_time: float = 7.0  # [s] sample sits on the flatbed
+    flatbed_slots: int = 12
+    sample_count: int = 6  # ObjectiveSpawner.spawnCount
+    sample_scale: tuple[float, float] = (0.14, 0.20)  # [m] rock size range after the random scale
+
+    def __post_init__(self):
+        if self.physics_dt <= 0:
+            raise ValueError(f"physics_dt must be positive, got {self.physics_dt}")
+        if any(b[1] < 0 for b in self.accel_bands):
+            raise ValueError("accel_bands must be non-negative")
+
+    @property
+    def pickup_duration(self) -> float:
+        return float(sum(self.pickup_phases))
+
+
+@dataclass(frozen=True)
+class Control:
+    """The stored command as the simulator holds it: steer clamped, CCW positive [deg]."""
+
+    throttle: float = 0.0
+    brake: float = 0.0
+    steer: float = 0.0
+
+    @property
+    def motor_input(self) -> bool:
+        return self.throttle != 0.0 or self.brake != 0.0
+
+
+@dataclass(frozen=True)
+class BodyState:
+    """The rover body. yaw is the telemetry convention: degrees CCW from +x in the (x, z) plane."""
+
+    x: float  # [m]
+    z: float  # [m]
+    yaw: float  # [deg] 0..360
+    vx: float = 0.0  # [m/s] horizontal world velocity
+    vz: float = 0.0  # [m/s]
+    elevation: float = 0.0  # [m] origin height
+    terrain_pitch: float = 0.0  # [deg] + nose down
+    accel_pitch: float = 0.0  # [deg] + nose down, from acceleration/braking
+    roll: float = 0.0  # [deg] + right side up
+    turning_in_place: bool = False
+    kinematic: bool = False  # frozen by a pickup or a fixed turn
+    fixed_turn_target: float | None = None  # [deg] Unity yaw (clockwise) the fixed turn moves to
+    fixed_turn_rate: float = 0.0  # [deg/s] MoveTowards step rate, may be negative (never arrives)
+    contact: bool = False  # the last step ended against a wall or boulder
+
+    @property
+    def pitch(self) -> float:
+        return self.terrain_pitch + self.accel_pitch
+
+    @property
+    def horizontal_speed(self) -> float:
+        return math.hypot(self.vx, self.vz)
+
+
+def reported_speed(state: BodyState, params: SimParams) -> float:
+    """Speed as telemetry shows it: |v|, 0 below the threshold, negative when moving backwards."""
+    speed = state.horizontal_speed
+    if speed < params.speed_report_threshold:
+        return 0.0
+    yaw = math.radians(state.yaw)
+    forward = state.vx * math.cos(yaw) + state.vz * math.sin(yaw)
+    return -speed if forward < 0 else speed
+
+
+def drive_acceleration(speed: float, params: SimParams) -> float:
+    """Acceleration [m/s^2] at throttle 1 for a ground speed [m/s], from the measured bands."""
+    for upper, accel in params.accel_bands:
+        if speed < upper:
+            return accel
+    return params.accel_bands[-1][1]
+
+
+def front_wheel_angle(speed: float, control: Control, params: SimParams) -> float:
+    """Front wheel angle [deg, CCW +]: Lerp(15, 5, |v|/5) x s, doubled for negative throttle."""
+    t = min(max(abs(speed) / params.max_forward_speed, 0.0), 1.0)
+    full = params.wheel_angle_at_rest + (params.wheel_angle_at_top_speed - params.wheel_angle_at_rest) * t
+    angle = full * control.steer / params.max_steer
+    return 2.0 * angle if control.throttle < 0 else angle
+
+
+@functools.lru_cache(maxsize=8)
+def footprint(params: SimParams) -> np.ndarray:
+    """(N, 2) body-frame points (forward, left) [m] on the footprint's outline, <= 0.3 m apart."""
+    front, rear, half = params.body_front, -params.body_rear, params.body_half_width
+    along = np.linspace(rear, front, 5)
+    across = np.linspace(-half, half, 4)
+    edge = [(a, -half) for a in along] + [(a, half) for a in along]
+    edge += [(front, c) for c in across[1:-1]] + [(rear, c) for c in across[1:-1]]
+    return np.asarray(edge, np.float64)
+
+
+def _body_to_world(x: float, z: float, yaw_deg: float, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    yaw = math.radians(yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return x + points[:, 0] * c - points[:, 1] * s, z + points[:, 0] * s + points[:, 1] * c
+
+
+def blocked_points(world: World, x: float, z: float, yaw: float, outline: np.ndarray) -> int:
+    """How many outline points of a body pose lie on blocked terrain."""
+    wx, wz = _body_to_world(x, z, yaw, outline)
+    return int(np.count_nonzero(world.is_blocked(wx, wz)))
+
+
+def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
+    """Elevation, terrain pitch and roll from the heights under the four wheels."""
+    wheels = np.array([[params.wheel_ahead, params.track / 2], [params.wheel_ahead, -params.track / 2],
+                       [-params.wheel_behind, params.track / 2], [-params.wheel_behind, -params.track / 2]])
+    wx, wz = _body_to_world(state.x, state.z, state.yaw, wheels)
+    fl, fr, rl, rr = world.height_at(wx, wz)
+    pitch = math.degrees(math.atan2((rl + rr) / 2 - (fl + fr) / 2, params.wheelbase))
+    roll = math.degrees(math.atan2((fr + rr) / 2 - (fl + rl) / 2, params.track))
+    return replace(state, elevation=float((fl + fr + rl + rr) / 4 - params.origin_below_ground),
+                   terrain_pitch=pitch, roll=roll)
+
+
+def _move_towards(current: float, target: float, max_delta: float) -> float:
+    if abs(target - current) <= max_delta:
+        return target
+    return current + math.copysign(max_delta, target - current)
+
+
+def _fixed_turn_step(state: BodyState, dt: float) -> BodyState:
+    unity_yaw = 90.0 - state.yaw
+    target = state.fixed_turn_target
+    new_unity = _move_towards(unity_yaw, target, state.fixed_turn_rate * dt)
+    yaw = (90.0 - new_unity) % 360.0
+    if new_unity == target:
+        return replace(state, yaw=yaw, kinematic=False, fixed_turn_target=None, fixed_turn_rate=0.0)
+    return replace(state, yaw=yaw)
+
+
+def start_fixed_turn(state: BodyState, control: Control, angle: float, duration: float | None,
+                     params: SimParams) -> BodyState:
+    """Begin a fixed turn if the simulator would accept it (speed 0, no input, none running)."""
+    if (reported_speed(state, params) != 0.0 or control.motor_input or control.steer != 0.0
+            or state.fixed_turn_target is not None or state.kinematic):
+        return state
+    if duration is None:
+        duration = angle / params.turn_in_place_rate
+    rate = math.inf if duration == 0 else angle / duration
+    unity_yaw = 90.0 - state.yaw
+    return replace(state, vx=0.0, vz=0.0, kinematic=True, turning_in_place=False,
+                   fixed_turn_target=unity_yaw + angle, fixed_turn_rate=rate)
+
+
+def transition(state: BodyState, control: Control, params: SimParams, world: World, dt: float) -> BodyState:
+    """One physics step of ``dt`` seconds under the stored ``control``; returns the new state."""
+    if state.fixed_turn_target is not None:
+        return settle(_fixed_turn_step(state, dt), params, world)
+    if state.kinematic:
+        return state
+    s = control.steer / params.max_steer
+    speed_sq = state.vx ** 2 + state.vz ** 2
+    turning = state.turning_in_place
+    if s != 0.0 and not control.motor_input and speed_sq < params.turn_in_place_max_speed_sq:
+        turning = True
+    if control.motor_input or s == 0.0:
+        turning = False
+    yaw = state.yaw
+    if turning:
+        speed = math.sqrt(speed_sq)
+        slower = max(speed - params.coast_decel * dt, 0.0)
+        scale = slower / speed if speed > 0 else 0.0
+        vx, vz = state.vx * scale, state.vz * scale
+        yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
+        long_accel = 0.0
+    else:
+        heading = math.radians(yaw)
+        v = state.vx * math.cos(heading) + state.vz * math.sin(heading)
+        if control.motor_input:
+            drive = control.throttle * drive_acceleration(abs(v), params)
+            drive = max(-params.traction_limit, min(params.traction_limit, drive))
+            new_v = v + drive * dt
+            stopping = min(control.brake, 1.0) * params.brake_decel * dt if control.brake > 0 else 0.0
+            if stopping:
+                new_v = math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
+        else:
+            new_v = math.copysign(max(abs(v) - params.coast_decel * dt, 0.0), v)
+        cap = params.max_forward_speed if control.throttle >= 0 else params.max_reverse_speed
+        new_v = max(-cap, min(cap, new_v))
+        long_accel = (new_v - v) / dt
+        delta = math.radians(front_wheel_angle(new_v, control, params))
+        yaw = (yaw + math.degrees(new_v * math.tan(delta) / params.wheelbase) * dt) % 360.0
+        heading = math.radians(yaw)
+        vx, vz = new_v * math.cos(heading), new_v * math.sin(heading)
+    x, z = state.x + vx * dt, state.z + vz * dt
+    outline = footprint(params)
+    contact = False
+    if blocked_points(world, x, z, yaw, outline):
+        contact = True
+        before = blocked_points(world, state.x, state.z, state.yaw, outline)
+        if blocked_points(world, state.x, state.z, yaw, outline) > before:
+            yaw = state.yaw
+        x, z, vx, vz, long_accel = state.x, state.z, 0.0, 0.0, 0.0
+    lag = min(dt / params.accel_pitch_lag, 1.0)
+    accel_pitch = state.accel_pitch + (-params.accel_pitch * long_accel - state.accel_pitch) * lag
+    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning,
+                    accel_pitch=accel_pitch, contact=contact)
+    return settle(moved, params, world)

@@ -1,0 +1,335 @@
+"""``rover mission``: one whole autonomous run on the headless simulator, with a report.
+
+:func:`run_mission` starts ``rover drive`` as its own process on a free port, runs the
+simulator against it over the socket until every sample is home (collected, and the rover
+stopped within 3 m of the start) or ``max_time`` simulated seconds pass, then scores the
+controller's own map (fetched from its ``/map``) against the world's ground truth and writes
+``report.json``, ``map.png`` and (unless disabled) ``run.mp4`` into the output directory.
+``in_process=True`` runs the controller in this process instead (no sockets; the fast loop for
+tuning). The report is a function of (world, seed, config) only, apart from ``wall_time_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from rover.config import ConfigError, load_config
+from rover.simulator import RoverSim
+from rover.supporting_functions import map_metrics
+from rover.world import World, generate_world, unity_world
+
+log = logging.getLogger(__name__)
+
+HOME_RADIUS = 3.0  # [m] "returned home": stopped this close to the start
+STUCK_PROGRESS = 0.1  # [m] less progress than this while throttle is requested counts as stuck
+STUCK_EVENT_S = 3.0  # [s] a stuck span this long counts as one stuck event
+MAP_POLL_S = 2.0  # [s] simulated time between map fetches for the progress bar and video
+VIDEO_EVERY_S = 0.2  # [s] simulated time between video frames
+
+
+@dataclass(frozen=True)
+class MissionOptions:
+    """Everything a mission depends on. Paths: all three Unity files, or none for a generated world."""
+
+    seed: int = 0  # rover yaw and sample selection
+    world_seed: int = 0  # generated world layout
+    map_path: str | None = None  # map_bw.png
+    heights_path: str | None = None  # terrain_height_zx_513.npy
+    spawns_path: str | None = None  # sample_spawn_points_xz.csv
+    config_path: str | None = None  # controller TOML
+    out_dir: str = "mission_out"
+    video: bool = True
+    max_time: float = 900.0  # [s] simulated
+    frame_dt: float = 0.04  # [s] simulated time per exchange
+    culture: str = "en"
+    in_process: bool = False  # controller in this process, no sockets
+    progress: bool = True
+    wall_limit: float | None = None  # [s] give up after this much wall time (None: no limit)
+
+
+def build_world(options: MissionOptions) -> World:
+    """The Unity world when its files are given, else the generated world for ``world_seed``."""
+    paths = (options.map_path, options.heights_path, options.spawns_path)
+    if any(paths):
+        if not all(paths):
+            raise ConfigError("--map, --heights and --spawns go together (the Unity world needs all three)")
+        for flag, path in zip(("--map", "--heights", "--spawns"), paths):
+            if not Path(path).is_file():
+                raise ConfigError(f"{flag}: {path} not found")
+        return unity_world(*paths)
+    return generate_world(options.world_seed)
+
+
+@dataclass
+class MissionTracker:
+    """Per-frame bookkeeping of the things the report needs that the controller does not know."""
+
+    start: tuple[float, float]
+    stuck_anchor: tuple[float, float] | None = None
+    stuck_since: float | None = None
+    max_stuck_s: float = 0.0
+    stuck_events: int = 0
+    counted_this_span: bool = False
+
+    def update(self, info: dict) -> None:
+        body, applied, now = info["body"], info["applied"], info["time"]
+        if applied.throttle == 0.0:
+            self.stuck_anchor = self.stuck_since = None
+            return
+        here = (body.x, body.z)
+        if self.stuck_anchor is None or math.dist(here, self.stuck_anchor) >= STUCK_PROGRESS:
+            self.stuck_anchor, self.stuck_since, self.counted_this_span = here, now, False
+            return
+        span = now - self.stuck_since
+        self.max_stuck_s = max(self.max_stuck_s, span)
+        if span >= STUCK_EVENT_S and not self.counted_this_span:
+            self.stuck_events += 1
+            self.counted_this_span = True
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class DriveProcess:
+    """``rover drive`` in its own process on a free port; ``map()`` and ``status()`` over HTTP."""
+
+    def __init__(self, config_path: str | None, log_path: Path):
+        self.port = _free_port()
+        command = [sys.executable, "-m", "rover.cli", "drive", "--host", "127.0.0.1", "--port", str(self.port)]
+        if config_path:
+            command += ["--config", str(config_path)]
+        self.log_file = open(log_path, "w", encoding="utf-8")
+        self.process = subprocess.Popen(command, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def wait_ready(self, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"rover drive exited with code {self.process.returncode}; see {self.log_file.name}")
+            try:
+                self.status()
+                return
+            except (OSError, urllib.error.URLError):
+                time.sleep(0.05)
+        raise RuntimeError(f"rover drive did not answer on port {self.port} within {timeout} s")
+
+    def _get(self, path: str) -> bytes:
+        with urllib.request.urlopen(f"http://127.0.0.1:{self.port}{path}", timeout=5.0) as response:
+            return response.read()
+
+    def map(self) -> np.ndarray:
+        """The controller's map, (200, 200, 3) uint8 RGB (obstacle, rock, navigable)."""
+        png = np.frombuffer(self._get("/map"), np.uint8)
+        return cv2.cvtColor(cv2.imdecode(png, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+    def status(self) -> dict:
+        return json.loads(self._get("/status"))
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self.log_file.close()
+
+
+class InProcessDrive:
+    """The controller in this process: the same map()/status() as :class:`DriveProcess`."""
+
+    def __init__(self, config_path: str | None):
+        from rover.controller import Controller
+
+        self.controller = Controller(load_config(config_path))
+
+    def map(self) -> np.ndarray:
+        return self.controller.state.worldmap.image()
+
+    def status(self) -> dict:
+        return self.controller.status()
+
+    def close(self) -> None:
+        pass
+
+
+def map_comparison(worldmap: np.ndarray, ground_truth: np.ndarray, scale: int = 3) -> np.ndarray:
+    """North-up RGB picture: truth grey, correctly mapped green, wrongly mapped red, rocks yellow."""
+    from rover.supporting_functions import navigable_cells
+
+    found = navigable_cells(worldmap)
+    truth = ground_truth > 0
+    picture = np.zeros(worldmap.shape, np.uint8)
+    picture[truth] = (70, 70, 70)
+    picture[found & truth] = (40, 200, 40)
+    picture[found & ~truth] = (220, 40, 40)
+    picture[worldmap[..., 1] > 0] = (255, 230, 0)
+    picture = np.flipud(picture)
+    return cv2.resize(picture, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+class _Video:
+    def __init__(self, path: Path, fps: float):
+        self.path = path
+        self.fps = fps
+        self.writer: cv2.VideoWriter | None = None
+
+    def add(self, camera: np.ndarray, worldmap: np.ndarray, ground_truth: np.ndarray) -> None:
+        panel = cv2.resize(map_comparison(worldmap, ground_truth, 1), (320, 320), interpolation=cv2.INTER_NEAREST)
+        frame = np.vstack([camera, np.zeros((160, 320, 3), np.uint8)])
+        frame = np.hstack([frame, panel])
+        if self.writer is None:
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps,
+                                          (frame.shape[1], frame.shape[0]))
+        self.writer.write(np.ascontiguousarray(frame[..., ::-1]))
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+
+
+def run_mission(options: MissionOptions) -> dict:
+    """Run one mission and write the report files; returns the report dict (see the module docstring)."""
+    out = Path(options.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    load_config(options.config_path)  # fail early, in this process, on a bad config
+    world = build_world(options)
+    sim = RoverSim(world, culture=options.culture, frame_dt=options.frame_dt)
+    telemetry, info = sim.reset(seed=options.seed)
+    tracker = MissionTracker(start=world.start)
+    video = _Video(out / "run.mp4", fps=1.0 / VIDEO_EVERY_S) if options.video else None
+    drive = InProcessDrive(options.config_path) if options.in_process else DriveProcess(
+        options.config_path, out / "drive.log")
+    bar = tqdm(total=int(options.max_time), unit="sim s", disable=not options.progress, leave=False)
+    progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False}
+    wall_start = time.monotonic()
+
+    def on_frame(payload: dict | None, frame_info: dict) -> bool:
+        tracker.update(frame_info)
+        now = frame_info["time"]
+        if now >= progress["next_map"] or (video is not None and now >= progress["next_video"]):
+            if now >= progress["next_map"]:
+                progress["map"] = drive.map()
+                metrics = map_metrics(progress["map"], world.ground_truth)
+                bar.set_postfix(mapped=f"{metrics.mapped_pct:.0f}%",
+                                samples=f"{frame_info['samples_collected']}/{frame_info['samples_total']}")
+                progress["next_map"] = now + MAP_POLL_S
+            if video is not None and now >= progress["next_video"]:
+                video.add(sim.last_frame, progress["map"], world.ground_truth)
+                progress["next_video"] = now + VIDEO_EVERY_S
+        bar.update(int(now) - bar.n)
+        body = frame_info["body"]
+        home = (frame_info["samples_collected"] == frame_info["samples_total"]
+                and math.dist((body.x, body.z), world.start) <= HOME_RADIUS and body.horizontal_speed < 0.01)
+        progress["frozen"] = progress["frozen"] or sim.pickup is not None and sim.pickup.objective is None
+        progress["done"] = home
+        return home or now >= options.max_time or progress["frozen"]
+
+    try:
+        if options.in_process:
+            controller = drive.controller
+            while True:
+                event, payload = controller.handle(telemetry)
+                telemetry, _, _, _, info = sim.step(event, payload)
+                if on_frame(telemetry, info):
+                    break
+                if telemetry is None:
+                    log.error("the simulator dropped a command (%s); the exchange stalls as it would for real",
+                              sim.last_drop_reason)
+                    break
+                if options.wall_limit is not None and time.monotonic() - wall_start > options.wall_limit:
+                    break
+        else:
+            from rover.sim_client import SimClient
+
+            drive.wait_ready()
+            SimClient(sim, port=drive.port).run(on_frame, wall_limit=options.wall_limit, connect_limit=30.0)
+        final_map = drive.map()
+        status = drive.status()
+    finally:
+        bar.close()
+        drive.close()
+        if video is not None:
+            video.close()
+    wall_time = time.monotonic() - wall_start
+    metrics = map_metrics(final_map, world.ground_truth)
+    body = sim.body
+    distance = math.dist((body.x, body.z), world.start)
+    info = sim.info()
+    report = {
+        "world": world.name,
+        "seed": options.seed,
+        "sim_time_s": round(sim.time, 4),
+        "wall_time_s": round(wall_time, 3),
+        "frames": sim.frames,
+        "mapped_pct": round(metrics.mapped_pct, 2),
+        "fidelity_pct": round(metrics.fidelity_pct, 2),
+        "samples_total": sim.samples_total,
+        "samples_located": status.get("samples_located"),
+        "samples_collected": info["samples_collected"],
+        "returned_home": bool(distance <= HOME_RADIUS and body.horizontal_speed < 0.01),
+        "final_distance_to_start_m": round(distance, 3),
+        "stuck_events": tracker.stuck_events,
+        "max_stuck_s": round(tracker.max_stuck_s, 3),
+        "dropped_commands": sim.dropped_commands,
+        "all_home": progress["done"],
+        "frozen_by_pickup": progress["frozen"],
+        "options": asdict(options),
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    cv2.imwrite(str(out / "map.png"), map_comparison(final_map, world.ground_truth)[..., ::-1])
+    return report
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """World options shared by ``rover sim`` and ``rover mission``."""
+    parser.add_argument("--map", dest="map_path", metavar="PNG", help="Unity world: ground-truth map_bw.png")
+    parser.add_argument("--heights", dest="heights_path", metavar="NPY", help="Unity world: terrain heights [z][x]")
+    parser.add_argument("--spawns", dest="spawns_path", metavar="CSV", help="Unity world: sample spawn points")
+    parser.add_argument("--world-seed", type=int, default=0, help="generated world layout (without --map)")
+    parser.add_argument("--seed", type=int, default=0, help="rover yaw and sample selection")
+    parser.add_argument("--frame-dt", type=float, default=0.04, help="simulated seconds per exchange")
+    parser.add_argument("--culture", choices=("en", "de"), default="en", help="number format of telemetry")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_world_arguments(parser)
+    parser.add_argument("--config", metavar="FILE", help="controller TOML overlaid on the shipped configuration")
+    parser.add_argument("--out", default="mission_out", metavar="DIR", help="where report.json, map.png, run.mp4 go")
+    parser.add_argument("--no-video", action="store_true", help="skip run.mp4")
+    parser.add_argument("--max-time", type=float, default=900.0, help="simulated seconds before giving up")
+    parser.add_argument("--in-process", action="store_true", help="run the controller in this process (no sockets)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.max_time <= 0:
+        raise ConfigError(f"--max-time must be positive, got {args.max_time}")
+    options = MissionOptions(
+        seed=args.seed, world_seed=args.world_seed, map_path=args.map_path, heights_path=args.heights_path,
+        spawns_path=args.spawns_path, config_path=args.config, out_dir=args.out, video=not args.no_video,
+        max_time=args.max_time, frame_dt=args.frame_dt, culture=args.culture, in_process=args.in_process)
+    report = run_mission(options)
+    summary = {k: v for k, v in report.items() if k != "options"}
+    sys.stdout.write(json.dumps(summary, indent=2) + "\n")
+    return 0

@@ -1,0 +1,120 @@
+"""The simulator's side of the socket: drives a :class:`RoverSim` against a controller server.
+
+Behaves as the Unity simulator does on the wire (sim-facts §5, §6): it connects with the
+legacy client (raw websocket, no namespace CONNECT, client ping, 1016-byte fragments), sends
+two telemetry messages per (re)connect (websocket open + engine.io OPEN), answers every
+``data``/``manual``/``pickup``/``fixed_turn`` with exactly one telemetry message, sends nothing
+for a command the simulator would drop, and reconnects immediately when the line drops.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from rover.legacy_client import LegacyClient, LegacyProtocolError
+from rover.simulator import RoverSim
+
+log = logging.getLogger(__name__)
+
+RECONNECT_DELAY = 0.005  # [s] the simulator's reconnectDelay (5 ms, no backoff)
+REPLY_EVENTS = ("data", "manual", "pickup", "fixed_turn")
+
+# Called after every frame with (telemetry payload or None, info); return True to stop.
+FrameHook = Callable[[dict | None, dict], bool]
+
+
+@dataclass
+class ClientStats:
+    connections: int = 0
+    telemetry_sent: int = 0
+    events_received: int = 0
+    ignored_events: int = 0  # events the simulator has no handler for
+
+
+def _ignore(_telemetry: dict | None, _info: dict) -> bool:
+    return False
+
+
+class SimClient:
+    """Runs one :class:`RoverSim` over the socket until ``on_frame`` says stop or ``wall_limit`` passes."""
+
+    def __init__(self, sim: RoverSim, host: str = "127.0.0.1", port: int = 4567, realtime: bool = False,
+                 receive_timeout: float = 1.0):
+        self.sim = sim
+        self.host = host
+        self.port = port
+        self.realtime = realtime
+        self.receive_timeout = receive_timeout
+        self.stats = ClientStats()
+        self._wall_origin: float | None = None
+
+    def run(self, on_frame: FrameHook = _ignore, wall_limit: float | None = None,
+            connect_limit: float | None = None) -> ClientStats:
+        """Connect (retrying like the simulator) and exchange messages until told to stop.
+
+        :param on_frame: called after every simulated frame; returning True ends the run.
+        :param wall_limit: stop after this many wall-clock seconds.
+        :param connect_limit: give up (ConnectionError) if no connection succeeds within this many seconds.
+        """
+        started = time.monotonic()
+        client = LegacyClient(self.host, self.port, timeout=max(self.receive_timeout, 1.0))
+        while True:
+            try:
+                client.connect()
+            except (OSError, LegacyProtocolError) as exc:
+                client.close()
+                now = time.monotonic()
+                if connect_limit is not None and self.stats.connections == 0 and now - started > connect_limit:
+                    raise ConnectionError(f"no controller at {self.host}:{self.port}: {exc}") from None
+                if wall_limit is not None and now - started > wall_limit:
+                    return self.stats
+                time.sleep(RECONNECT_DELAY)
+                continue
+            self.stats.connections += 1
+            log.info("connected to %s:%d (connection %d)", self.host, self.port, self.stats.connections)
+            try:
+                if self._exchange(client, on_frame, started, wall_limit):
+                    return self.stats
+            except (OSError, LegacyProtocolError, ConnectionError) as exc:
+                log.warning("connection lost (%s); reconnecting", exc)
+            finally:
+                client.close()
+
+    def _exchange(self, client: LegacyClient, on_frame: FrameHook, started: float,
+                  wall_limit: float | None) -> bool:
+        """One connection's lifetime; True when the run should end."""
+        for _ in range(2):
+            if self._frame(client, "open", None, on_frame):
+                return True
+        while True:
+            if wall_limit is not None and time.monotonic() - started > wall_limit:
+                return True
+            try:
+                name, data = client.receive_event(self.receive_timeout)
+            except TimeoutError:
+                continue
+            self.stats.events_received += 1
+            if name not in REPLY_EVENTS:
+                self.stats.ignored_events += 1
+            if self._frame(client, name, data, on_frame):
+                return True
+
+    def _frame(self, client: LegacyClient, event: str, data: object, on_frame: FrameHook) -> bool:
+        telemetry, _, _, _, info = self.sim.step(event, data)
+        if self.realtime:
+            self._pace()
+        if telemetry is not None:
+            client.send_event("telemetry", telemetry)
+            self.stats.telemetry_sent += 1
+        return on_frame(telemetry, info)
+
+    def _pace(self) -> None:
+        now = time.monotonic()
+        if self._wall_origin is None:
+            self._wall_origin = now - self.sim.time
+        delay = self._wall_origin + self.sim.time - now
+        if delay > 0:
+            time.sleep(delay)

@@ -1,0 +1,39 @@
+"""Closed-loop missions: `rover drive` in its own process against the simulator, and the in-process loop."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+
+from rover.mission import MissionOptions, run_mission
+
+REPORT_KEYS = {"world", "seed", "sim_time_s", "wall_time_s", "frames", "mapped_pct", "fidelity_pct",
+               "samples_total", "samples_located", "samples_collected", "returned_home",
+               "final_distance_to_start_m", "stuck_events", "max_stuck_s", "dropped_commands"}
+
+
+def test_short_closed_loop_mission_over_the_socket_writes_the_report(tmp_path):
+    report = run_mission(MissionOptions(seed=2, world_seed=1, max_time=12.0, out_dir=str(tmp_path),
+                                        progress=False, wall_limit=50.0))
+    assert REPORT_KEYS <= set(report)
+    assert json.loads((tmp_path / "report.json").read_text())["frames"] == report["frames"]
+    assert report["world"] == "generated:1" and report["sim_time_s"] >= 12.0
+    assert report["samples_total"] == 6 and report["dropped_commands"] == 0
+    assert report["mapped_pct"] > 0 and report["fidelity_pct"] > 50
+    assert cv2.imread(str(tmp_path / "map.png")) is not None
+    video = cv2.VideoCapture(str(tmp_path / "run.mp4"))
+    assert video.isOpened() and video.get(cv2.CAP_PROP_FRAME_COUNT) > 10
+
+
+def test_same_seeds_give_the_same_report(tmp_path):
+    def once(name):
+        report = run_mission(MissionOptions(seed=4, world_seed=3, max_time=15.0, out_dir=str(tmp_path / name),
+                                            video=False, in_process=True, progress=False))
+        report.pop("wall_time_s")
+        report["options"].pop("out_dir")
+        return report
+
+    first = once("a")
+    assert first == once("b")
+    assert first["final_distance_to_start_m"] > 0.5  # it drove somewhere
