@@ -100,7 +100,7 @@ class PerceptionConfig:
 @dataclass(frozen=True)
 class MappingConfig:
     world_size: int = 200  # [m] the world map is world_size x world_size cells of 1 m
-    rock_merge_radius: float = 1.5  # [m] sightings this close to a located rock are the same rock
+    rock_merge_radius: float = 3.0  # [m] sightings this close to a located rock are one rock (spawn points are >= 7 m apart)
 
     def __post_init__(self):
         _require(self.world_size > 0, "mapping.world_size must be positive")

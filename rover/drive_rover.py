@@ -35,7 +35,7 @@ from flask import Flask, Response, jsonify  # noqa: E402
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
-from rover.sio_compat import LegacyServer, use_fast_websocket_unmasking  # noqa: E402
+from rover.sio_compat import LegacyServer  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,6 @@ class DriveServer:
     def __init__(self, controller: Controller, recorder: RecordingWriter | None = None):
         self.controller = controller
         self.recorder = recorder
-        use_fast_websocket_unmasking()
         self.sio = LegacyServer(
             async_mode="eventlet", async_handlers=False,
             max_http_buffer_size=controller.config.server.max_message_bytes)

@@ -79,22 +79,28 @@ def encode_jpeg_b64(rgb: np.ndarray, quality: int = 75) -> str:
     return base64.b64encode(buf.tobytes()).decode("ascii") if ok else ""
 
 
+def map_overlay(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None,
+                truth_weight: float = 0.5) -> np.ndarray:
+    """The world map north-up (uint8 RGB, row 0 = north), the ground truth added in green at ``truth_weight``."""
+    plot = worldmap_image
+    if ground_truth is not None:
+        green = np.zeros_like(plot)
+        green[..., 1] = truth_mask(ground_truth).astype(np.uint8) * 255
+        plot = cv2.addWeighted(plot, 1.0, green, truth_weight, 0.0)
+    return np.ascontiguousarray(plot[::-1])
+
+
 def inset_image1(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None, *, mission_time: float = 0.0,
                  metrics: MapMetrics | None = None, located: int = 0, collected: int = 0,
                  samples: Sequence[tuple[float, float]] = (), located_mask: Sequence[bool] = ()) -> np.ndarray:
     """The world map north-up (uint8 RGB, (size, size, 3)), the ground truth blended in green at half
     strength, located samples as white squares, and the mission numbers written on it."""
-    plot = worldmap_image.copy()
-    if ground_truth is not None:
-        green = np.zeros_like(plot)
-        green[..., 1] = truth_mask(ground_truth).astype(np.uint8) * 255
-        plot = cv2.addWeighted(plot, 1.0, green, 0.5, 0.0)
+    plot = map_overlay(worldmap_image, ground_truth)
     size = plot.shape[0]
     for (x, y), found in zip(samples, located_mask):
         if found:
-            xi, yi = int(x), int(y)
-            plot[max(yi - 2, 0):min(yi + 2, size), max(xi - 2, 0):min(xi + 2, size)] = 255
-    plot = np.ascontiguousarray(plot[::-1])
+            col, row = int(x), size - 1 - int(y)
+            plot[max(row - 2, 0):row + 2, max(col - 2, 0):col + 2] = 255
     lines = [f"Time: {mission_time:.1f} s"]
     if metrics is not None:
         lines += [f"Mapped: {metrics.mapped_pct:.1f}%", f"Fidelity: {metrics.fidelity_pct:.1f}%"]

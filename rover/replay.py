@@ -1,0 +1,163 @@
+"""``rover replay DATASET_DIR``: run perception over a training-mode recording and score the map.
+
+Each usable csv row's image is classified with the row's logged pose and added to a fresh
+world map, exactly as the controller does while driving. Bad rows (corrupt fields, missing
+or unreadable images) are skipped and counted, never fatal. Writes ``OUT/metrics.json``,
+``OUT/worldmap.png`` and, unless ``--no-video``, ``OUT/mosaic.mp4``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from rover.config import Config, ConfigError, load_config
+from rover.perception import IMAGE_HEIGHT, IMAGE_WIDTH, Perceiver, Pose, WorldMap
+from rover.recording import Recording, RecordingError, SkippedRow, read_recording
+from rover.supporting_functions import map_metrics, map_overlay
+
+log = logging.getLogger(__name__)
+
+VIDEO_FPS = 25  # the recorder's rate (sim-facts §7)
+_PANEL = (IMAGE_HEIGHT, IMAGE_WIDTH)
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced: the map and the bookkeeping for metrics.json."""
+
+    worldmap: WorldMap
+    rows: int  # data rows in the csv
+    frames_used: int
+    skipped: list[SkippedRow] = field(default_factory=list)  # csv rows and unreadable images, by row
+
+    def metrics(self, ground_truth: np.ndarray | None) -> dict:
+        """The metrics.json document; fidelity/mapped are null without a ground truth."""
+        scores = map_metrics(self.worldmap.image(), ground_truth) if ground_truth is not None else None
+        rocks = self.worldmap.rock_positions()
+        return {
+            "frames": self.rows,
+            "frames_used": self.frames_used,
+            "frames_skipped": len(self.skipped),
+            "mapped_pct": None if scores is None else round(scores.mapped_pct, 2),
+            "fidelity_pct": None if scores is None else round(scores.fidelity_pct, 2),
+            "rocks_located": len(rocks),
+            "rocks": [[round(x, 2), round(y, 2)] for x, y in rocks],
+            "skipped": [{"row": s.row, "reason": s.reason} for s in sorted(self.skipped, key=lambda s: s.row)],
+        }
+
+
+def load_ground_truth(path: str | Path, size: int) -> np.ndarray:
+    """map_bw.png as a (size, size) uint8 mask, row = world y; ConfigError naming the file otherwise."""
+    truth = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if truth is None:
+        raise ConfigError(f"{path}: ground truth is not a readable image")
+    if truth.shape != (size, size):
+        raise ConfigError(f"{path}: ground truth is {truth.shape[1]}x{truth.shape[0]}, expected {size}x{size}")
+    return truth
+
+
+def read_frame(path: Path) -> np.ndarray:
+    """The recorded JPEG as RGB uint8 (160, 320, 3); ValueError saying why it cannot be used."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"unreadable image: {path.name}")
+    if bgr.shape[:2] != _PANEL:
+        raise ValueError(f"image {path.name} is {bgr.shape[1]}x{bgr.shape[0]}, expected {IMAGE_WIDTH}x{IMAGE_HEIGHT}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def replay(recording: Recording, config: Config, ground_truth: np.ndarray | None = None,
+           video: cv2.VideoWriter | None = None, progress: bool = True) -> ReplayResult:
+    """Perceive every usable frame of ``recording`` with its logged pose into a fresh world map."""
+    perceiver = Perceiver(config.perception, config.mapping)
+    worldmap = WorldMap(config.mapping.world_size, config.mapping)
+    result = ReplayResult(worldmap=worldmap, rows=recording.rows, frames_used=0, skipped=list(recording.skipped))
+    for frame in tqdm(recording.frames, desc="replay", unit="frame", disable=not progress, file=sys.stderr):
+        try:
+            image = read_frame(frame.image_path)
+        except ValueError as exc:
+            result.skipped.append(SkippedRow(frame.row, str(exc)))
+            continue
+        pose = Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)
+        perception = perceiver.perceive(image, pose)
+        worldmap.add(perception)
+        result.frames_used += 1
+        if video is not None:
+            video.write(cv2.cvtColor(mosaic(image, perceiver.warp(image, pose), perception.vision_image,
+                                            worldmap, ground_truth, pose), cv2.COLOR_RGB2BGR))
+    return result
+
+
+def mosaic(camera: np.ndarray, warped: np.ndarray, vision: np.ndarray, worldmap: WorldMap,
+           ground_truth: np.ndarray | None, pose: Pose) -> np.ndarray:
+    """One video frame (RGB, 320 x 1280): camera | warped | thresholded | map overlay with the rover."""
+    overlay = map_overlay(worldmap.image(), ground_truth)
+    size = overlay.shape[0]
+    cv2.circle(overlay, (int(pose.x), size - 1 - int(pose.y)), 2, (255, 255, 255), -1)
+    side = IMAGE_HEIGHT
+    panel = np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8)
+    panel[:, (IMAGE_WIDTH - side) // 2:(IMAGE_WIDTH + side) // 2] = cv2.resize(overlay, (side, side),
+                                                                                interpolation=cv2.INTER_NEAREST)
+    return np.hstack([camera, warped, vision, panel])
+
+
+def open_video(path: Path) -> cv2.VideoWriter:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), VIDEO_FPS, (4 * IMAGE_WIDTH, IMAGE_HEIGHT))
+    if not writer.isOpened():
+        raise ConfigError(f"{path}: cannot open an mp4v video writer")
+    return writer
+
+
+def write_outputs(result: ReplayResult, ground_truth: np.ndarray | None, out: Path) -> dict:
+    """metrics.json and worldmap.png (north-up, ground truth faint) into ``out``; returns the metrics."""
+    metrics = result.metrics(ground_truth)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    picture = map_overlay(result.worldmap.image(), ground_truth, truth_weight=0.3)
+    size = picture.shape[0]
+    for x, y in result.worldmap.rock_positions():
+        cv2.circle(picture, (int(x), size - 1 - int(y)), 2, (255, 255, 0), -1)
+    cv2.imwrite(str(out / "worldmap.png"), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    return metrics
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET_DIR", help="folder with robot_log.csv and IMG/")
+    parser.add_argument("--ground-truth", metavar="PNG", help="ground-truth map (map_bw.png) to score against")
+    parser.add_argument("--config", metavar="FILE", help="TOML file overlaid on the shipped defaults")
+    parser.add_argument("--out", metavar="DIR", default="replay-out", help="output folder (default: replay-out/)")
+    parser.add_argument("--no-video", action="store_true", help="skip OUT/mosaic.mp4")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    try:
+        recording = read_recording(args.dataset)
+    except RecordingError as exc:
+        log.error("%s", exc)
+        return 2
+    truth = load_ground_truth(args.ground_truth, config.mapping.world_size) if args.ground_truth else None
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot create the output folder: {exc}") from None
+    video = None if args.no_video else open_video(out / "mosaic.mp4")
+    try:
+        result = replay(recording, config, truth, video)
+    finally:
+        if video is not None:
+            video.release()
+    metrics = write_outputs(result, truth, out)
+    score = "" if truth is None else f", mapped {metrics['mapped_pct']}% at fidelity {metrics['fidelity_pct']}%"
+    sys.stdout.write(f"{metrics['frames_used']} of {metrics['frames']} frames used ({metrics['frames_skipped']} "
+                     f"skipped){score}, {metrics['rocks_located']} rocks located; wrote {out}/\n")
+    return 0
