@@ -223,6 +223,7 @@ def _malformed(frame, jpeg):
         "nested object": {**good, "yaw": {"value": "1"}},
         "huge value": {**good, "position": "1e300;5"},
         "huge string": {**good, "speed": "9" * 200_000},
+        "huge image": {**good, "image": "A" * 3_000_000},
         "bad flag": {**good, "near_sample": "2"},
         "bad sample lists": {**good, "samples_y": "1.00"},
         "payload is a list": [good],
@@ -461,3 +462,14 @@ def test_drive_refuses_a_busy_port():
                                 capture_output=True, text=True, timeout=60, env={**os.environ})
     assert result.returncode == 1
     assert f"cannot listen on 127.0.0.1:{port}" in result.stderr
+
+
+def test_a_message_over_the_size_limit_drops_only_that_connection(server, frames):
+    frame, jpeg = frames[0]
+    with LegacyClient("127.0.0.1", server.port, timeout=10) as client:
+        client.send_event("telemetry", telemetry(frame, jpeg, image="A" * 8_100_000))  # > server.max_message_bytes
+        with pytest.raises(ConnectionError):
+            client.receive_event(timeout=10)
+    with LegacyClient("127.0.0.1", server.port, timeout=10) as client:
+        client.send_event("telemetry", telemetry(frame, jpeg))
+        assert_command(*client.receive_event())
