@@ -53,8 +53,8 @@ class PerceptionConfig:
     # every channel; rock: yellow (strong red and green, little blue). Obstacle = in view, neither.
     terrain_low: tuple[int, int, int] = (160, 160, 160)
     terrain_high: tuple[int, int, int] = (255, 255, 255)
-    rock_low: tuple[int, int, int] = (100, 90, 0)
-    rock_high: tuple[int, int, int] = (255, 255, 70)
+    rock_low: tuple[int, int, int] = (118, 100, 0)  # `rover calibrate --rock example_rock2.jpg`
+    rock_high: tuple[int, int, int] = (255, 255, 81)
     # Perspective calibration: image points of a 1 m grid square and the map scale.
     source_points: tuple[tuple[float, float], ...] = ((14, 140), (301, 140), (200, 96), (118, 96))
     grid_square_px: float = 10.0  # [px] size of 1 m in the warped image
