@@ -35,7 +35,7 @@ from flask import Flask, Response, jsonify  # noqa: E402
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
-from rover.sio_compat import LegacyServer  # noqa: E402
+from rover.sio_compat import LegacyServer, use_fast_websocket_unmasking  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     port = args.port if args.port is not None else config.server.port
     if not 0 <= port < 65536:
         raise ConfigError(f"--port: {port} is not a TCP port")
-    ground_truth = load_ground_truth(args.ground_truth) if args.ground_truth else None
+    ground_truth = load_ground_truth(args.ground_truth, config.mapping.world_size) if args.ground_truth else None
     recorder = None
     if args.record:
         try:
@@ -87,11 +87,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def load_ground_truth(path: str | Path) -> np.ndarray:
-    """Ground-truth navigable mask (row = world y, col = world x) from a greyscale/colour PNG."""
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+def load_ground_truth(path: str | Path, world_size: int) -> np.ndarray:
+    """Ground-truth navigable mask (row = world y, col = world x) from a greyscale/colour image."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"--ground-truth: cannot read {path}: {exc.strerror or exc}") from None
+    image = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise ConfigError(f"--ground-truth: {path} is not a readable image")
+    if image.shape != (world_size, world_size):
+        raise ConfigError(f"--ground-truth: {path} is {image.shape[1]}x{image.shape[0]}, "
+                          f"expected {world_size}x{world_size} (mapping.world_size)")
     return image > 0
 
 
@@ -123,6 +130,7 @@ class DriveServer:
     def __init__(self, controller: Controller, recorder: RecordingWriter | None = None):
         self.controller = controller
         self.recorder = recorder
+        use_fast_websocket_unmasking()
         self.sio = LegacyServer(
             async_mode="eventlet", async_handlers=False,
             max_http_buffer_size=controller.config.server.max_message_bytes)

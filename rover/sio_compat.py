@@ -32,6 +32,10 @@ hooks used: ``socketio.Server._handle_event``, ``_handle_connect``,
 the session's socket is registered and before the websocket loop starts) and
 ``engineio.socket.Socket.receive``). tests/test_server.py exercises all of it with a
 simulator-faithful client, so a dependency upgrade that moves these hooks fails there.
+
+Separately, :func:`use_fast_websocket_unmasking` replaces eventlet's byte-by-byte unmasking
+of client frames (every simulator frame is masked: about 3 ms of server CPU per telemetry,
+more than the whole perception pipeline) by an equivalent big-integer XOR.
 """
 
 from __future__ import annotations
@@ -85,3 +89,26 @@ class LegacyServer(socketio.Server):
             self.logger.info("implicit namespace connect for legacy client %s", eio_sid)
             self._handle_connect(eio_sid, namespace, None)
         super()._handle_event(eio_sid, namespace, id, data)
+
+
+def unmask(data: bytes, mask, length: int | None = None, offset: int = 0) -> bytes:
+    """XOR ``data[:length]`` with the 4-byte websocket ``mask``, starting at mask position ``offset``.
+
+    Same contract as ``eventlet.websocket.RFC6455WebSocket._apply_mask``, without a Python
+    loop per byte.
+    """
+    if length is None:
+        length = len(data)
+    if length <= 0:
+        return b""
+    key = bytes(mask[(offset + i) % 4] for i in range(4))
+    stream = (key * (length // 4 + 1))[:length]
+    value = int.from_bytes(data[:length], "big") ^ int.from_bytes(stream, "big")
+    return value.to_bytes(length, "big")
+
+
+def use_fast_websocket_unmasking() -> None:
+    """Make eventlet's websocket use :func:`unmask` (process-wide; idempotent; same results)."""
+    from eventlet.websocket import RFC6455WebSocket
+
+    RFC6455WebSocket._apply_mask = staticmethod(unmask)

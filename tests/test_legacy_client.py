@@ -9,6 +9,7 @@ import socket
 import struct
 import threading
 
+import numpy as np
 import pytest
 
 from rover.legacy_client import FRAGMENT_BYTES, LegacyClient, LegacyProtocolError
@@ -174,3 +175,23 @@ def test_a_101_with_protocol_extensions_or_other_version_is_rejected(header):
             LegacyClient("127.0.0.1", peer.port, timeout=5).connect()
     finally:
         peer.close()
+
+
+def test_fast_unmasking_equals_eventlets_byte_loop():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"\s*Eventlet is deprecated", category=Warning)
+        from eventlet.websocket import RFC6455WebSocket
+    from rover.sio_compat import unmask
+
+    reference = RFC6455WebSocket.__dict__["_apply_mask"].__func__
+    if reference is unmask:
+        pytest.skip("eventlet already patched in this process")
+    rng = np.random.default_rng(7)
+    for size in (0, 1, 3, 4, 5, 1016, 4099):
+        data = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+        mask = tuple(int(v) for v in rng.integers(0, 256, 4))
+        for offset in (0, 1, 2, 3, 1016):
+            for length in {None, size, max(size - 3, 0)}:
+                assert unmask(data, mask, length, offset) == reference(data, mask, length, offset)

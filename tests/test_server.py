@@ -473,3 +473,17 @@ def test_a_message_over_the_size_limit_drops_only_that_connection(server, frames
     with LegacyClient("127.0.0.1", server.port, timeout=10) as client:
         client.send_event("telemetry", telemetry(frame, jpeg))
         assert_command(*client.receive_event())
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--ground-truth", "/nonexistent/map.png"], "--ground-truth: cannot read"),
+    (["--ground-truth", "{grid}"], "expected 200x200"),
+    (["--port", "70000"], "--port: 70000 is not a TCP port"),
+])
+def test_drive_argument_errors_exit_2_naming_the_option(calibration_dir, args, message):
+    args = [a.format(grid=calibration_dir / "example_grid1.jpg") for a in args]
+    result = subprocess.run([sys.executable, "-m", "rover.cli", "drive", *args],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "WARN" not in result.stderr  # no OpenCV noise

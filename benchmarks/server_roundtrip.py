@@ -1,0 +1,79 @@
+"""Telemetry round trips per second through a real ``rover drive`` with a simulator-faithful client.
+
+Starts ``rover drive --port 0`` as a subprocess, replays the Udacity test dataset's frames
+in lock-step through :class:`rover.legacy_client.LegacyClient` (fragmented, masked, N4
+strings) and prints the round-trip latency percentiles and the resulting frames per second.
+
+    python benchmarks/server_roundtrip.py [--frames N] [--data ../shared/udacity/test_dataset]
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rover.legacy_client import LegacyClient
+from rover.protocol import format_n2, format_n4
+from rover.recording import read_recording
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def payload(frame, jpeg: bytes) -> dict:
+    n4 = format_n4
+    return {
+        "steering_angle": n4(frame.steering_angle), "throttle": n4(frame.throttle), "brake": n4(frame.brake),
+        "speed": n4(frame.speed), "position": f"{n4(frame.x)};{n4(frame.y)}", "pitch": n4(frame.pitch),
+        "yaw": n4(frame.yaw), "roll": n4(frame.roll), "near_sample": "0", "picking_up": "0",
+        "sample_count": "6", "samples_x": ";".join(format_n2(v) for v in (10, 20, 30, 40, 50, 60)),
+        "samples_y": ";".join(format_n2(v) for v in (15, 25, 35, 45, 55, 65)),
+        "image": base64.b64encode(jpeg).decode("ascii"),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=500, help="round trips to time")
+    parser.add_argument("--data", default=str(REPO.parent / "shared" / "udacity" / "test_dataset"))
+    args = parser.parse_args()
+    recording = read_recording(args.data)
+    frames = [(f, f.image_path.read_bytes()) for f in recording.frames]
+    server = subprocess.Popen([sys.executable, "-m", "rover.cli", "drive", "--port", "0"],
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        port = None
+        for line in server.stderr:
+            match = re.search(r"listening on http://127\.0\.0\.1:(\d+)", line)
+            if match:
+                port = int(match.group(1))
+                break
+        if port is None:
+            raise SystemExit("rover drive did not start")
+        latencies = []
+        with LegacyClient("127.0.0.1", port, timeout=10) as client:
+            for index in range(args.frames):
+                frame, jpeg = frames[index % len(frames)]
+                message = payload(frame, jpeg)
+                start = time.perf_counter()
+                client.send_event("telemetry", message)
+                client.receive_event()
+                latencies.append(time.perf_counter() - start)
+        ms = np.array(latencies[10:]) * 1000.0  # the first frames warm caches
+        print(f"{len(ms)} round trips: median {np.median(ms):.2f} ms, p95 {np.percentile(ms, 95):.2f} ms, "
+              f"max {ms.max():.2f} ms -> {1000.0 / ms.mean():.1f} frames/s lock-step")
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(10)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
