@@ -105,11 +105,12 @@ def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.n
     lambert = np.clip(normal @ light, 0.0, 1.0)
     large = _smooth_noise(rng, n, 60.0 / res)
     fine = _smooth_noise(rng, n, 0.6 / res)
-    speckle = rng.standard_normal((n, n)).astype(np.float32)
+    speckle = _smooth_noise(rng, n, 0.25 / res)
     floor_light = (1.0 + 0.09 * large + 0.05 * fine + 0.02 * speckle
                    - params.floor_shadow_depth * np.exp(-floor_distance / params.floor_shadow_range))
     wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.25 * fine + 0.15 * speckle + 0.1 * large)
-    wall_mix = np.clip(heights / 0.05, 0.0, 1.0)[..., None]
+    foot = cv2.dilate(heights.astype(np.float32), np.ones((5, 5), np.uint8))  # dark right to the wall's foot
+    wall_mix = np.clip(foot / 0.05, 0.0, 1.0)[..., None]
     floor = np.asarray(FLOOR_COLOUR, np.float32) * floor_light[..., None]
     wall = np.where(boulders[..., None], np.asarray(BOULDER_COLOUR, np.float32),
                     np.asarray(WALL_COLOUR, np.float32)) * wall_light[..., None]
@@ -175,13 +176,21 @@ def load_heights(path: str | Path, resolution: float) -> np.ndarray:
 
 def unity_world(map_path: str | Path, heights_path: str | Path, spawns_path: str | Path,
                 params: WorldParams = WorldParams(), texture_seed: int = 0) -> World:
-    """The real simulator's world. Floor that map_bw marks non-navigable, away from walls, is boulder."""
+    """The real simulator's world.
+
+    map_bw is the floor minus the obstacle rocks minus a margin along the walls, so floor it
+    marks non-navigable is a boulder only where that patch does not touch a wall; patches along
+    the walls stay drivable floor (the recorded rover drove through some of them).
+    """
     ground_truth = load_ground_truth(map_path)
     heights = load_heights(heights_path, params.resolution)
     n = heights.shape[0]
     coarse_floor = cv2.resize((heights < 0.01).astype(np.uint8), (200, 200), interpolation=cv2.INTER_AREA) > 0
     near_wall = cv2.dilate((~coarse_floor).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    boulder_cells = coarse_floor & (ground_truth == 0) & ~near_wall
+    unmapped_floor = coarse_floor & (ground_truth == 0)
+    count, labels = cv2.connectedComponents(unmapped_floor.astype(np.uint8), connectivity=4)
+    touching_wall = np.unique(labels[unmapped_floor & near_wall])
+    boulder_cells = unmapped_floor & ~np.isin(labels, touching_wall)
     boulders = cv2.resize(boulder_cells.astype(np.uint8), (n, n), interpolation=cv2.INTER_NEAREST) > 0
     boulders = cv2.GaussianBlur(boulders.astype(np.float32), (0, 0), 0.3 / params.resolution) > 0.5
     rng = np.random.default_rng(texture_seed)

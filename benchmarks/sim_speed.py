@@ -1,0 +1,66 @@
+"""How fast the headless simulator runs: render time per frame, and whole missions against real time.
+
+    python benchmarks/sim_speed.py [--mission-time 120] [--world-seed 0] [--seed 0]
+
+Prints, for the generated world: camera render time (median and 90th percentile over 500
+frames), a full RoverSim.step (physics + render + JPEG + telemetry), and two missions of
+``--mission-time`` simulated seconds, controller included: in-process (no sockets) and the
+real thing (``rover drive`` in its own process over the socket). "x real time" is simulated
+seconds per wall second. The machine's other load shows in the figures; run it on a quiet machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from rover.camera import camera_pose
+from rover.mission import MissionOptions, run_mission
+from rover.simulator import RoverSim
+from rover.world import generate_world
+
+
+def time_calls(function, count: int) -> np.ndarray:
+    times = np.empty(count)
+    for i in range(count):
+        start = time.perf_counter()
+        function(i)
+        times[i] = time.perf_counter() - start
+    return times * 1000.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mission-time", type=float, default=120.0, help="simulated seconds per mission")
+    parser.add_argument("--world-seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    world = generate_world(args.world_seed)
+    sim = RoverSim(world)
+    sim.reset(seed=args.seed)
+    pose = camera_pose(sim.body, sim.params)
+    samples = np.array([(s.x, s.z, s.size) for s in sim.samples])
+    render = time_calls(lambda i: sim.renderer.render(pose, samples), 500)
+    print(f"render: median {np.median(render):.2f} ms, p90 {np.percentile(render, 90):.2f} ms per frame")
+    command = {"throttle": "0.5", "brake": "0", "steering_angle": "5", "inset_image1": "", "inset_image2": ""}
+    step = time_calls(lambda i: sim.step("data", command), 500)
+    print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step):.2f} ms")
+    for in_process in (True, False):
+        with tempfile.TemporaryDirectory() as out:
+            report = run_mission(MissionOptions(seed=args.seed, world_seed=args.world_seed,
+                                                max_time=args.mission_time, out_dir=out, video=False,
+                                                in_process=in_process, progress=False))
+        label = "in-process controller" if in_process else "rover drive over the socket"
+        ratio = report["sim_time_s"] / report["wall_time_s"]
+        print(f"mission, {label}: {report['sim_time_s']:.0f} s simulated in {report['wall_time_s']:.1f} s wall "
+              f"= {ratio:.1f}x real time ({report['frames']} frames, "
+              f"{1000 * report['wall_time_s'] / report['frames']:.2f} ms per exchange)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,165 @@
+"""The rendered camera against the real simulator's frames (sim-facts §1, §9)."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from rover.camera import CameraModel, CameraPose, Renderer, camera_pose
+from rover.config import PerceptionConfig
+from rover.dynamics import BodyState, SimParams, settle
+from rover.perception import color_thresh
+from rover.world import World, flat_world, unity_world
+
+PARAMS = SimParams()
+PERCEPTION = PerceptionConfig()
+# example_grid1.jpg, fitted in sim-facts §1: longitudinal lines u = a*v + b, transverse line rows.
+GRID_LONGITUDINAL = ((-2.364, 345.7), (2.317, -22.8))
+GRID_ROWS = (140.15, 96.03)
+
+
+def grid_world(first_line: float, lateral_shift: float, camera_x: float = 2.0, camera_z: float = 5.0) -> World:
+    """A flat 10 m floor with a black 1 m grid placed relative to a camera at (camera_x, camera_z), facing +x."""
+    resolution, size = 0.005, 10.0
+    n = int(size / resolution)
+    centres = (np.arange(n) + 0.5) * resolution
+    ahead = centres - camera_x - first_line  # distance past the first transverse line
+    right = camera_z - centres - lateral_shift  # lateral offset (right +) from the grid's longitudinal line
+    nearest = np.round(ahead)
+    transverse = np.abs(ahead - nearest) < 0.006 + 0.025 * np.clip(nearest, 0, None)  # farther lines wider:
+    # the renderer samples depth once per image row, so a far line must span a row's depth step
+    longitudinal = np.abs(right - np.round(right)) < 0.01
+    albedo = np.full((n, n, 3), 215, np.uint8)
+    albedo[:, transverse] = 0
+    albedo[longitudinal, :] = 0
+    return World(name="grid", heights=np.zeros((n, n), np.float32), blocked=np.zeros((n, n), bool),
+                 albedo=albedo, ground_truth=np.zeros((200, 200), np.uint8), spawn_points=np.zeros((0, 2)),
+                 start=(camera_x, camera_z), resolution=resolution, size=size)
+
+
+def fit_grid_placement(horizon: float) -> tuple[float, float]:
+    """Least-squares forward distance of the first transverse line and lateral offset of the left line [m].
+
+    Where the grid lay under the rover is not known, so these two offsets are fitted; the line
+    spacing, slopes and convergence are the camera model's prediction.
+    """
+    height = PARAMS.camera_up - PARAMS.origin_below_ground
+    fh = CameraModel().focal * height
+    offsets = np.linspace(-1.0, 1.0, 4001)
+    row_error = [sum((horizon + fh / (d + k) - row) ** 2 for k, row in enumerate(GRID_ROWS)) if d > 0 else np.inf
+                 for d in offsets]
+    v = np.arange(96, 137)
+    lateral_error = [sum((((159.5 + (c + j) * (v - horizon) / height) - (a * v + b)) ** 2).sum()
+                         for j, (a, b) in enumerate(GRID_LONGITUDINAL)) for c in offsets]
+    return offsets[int(np.argmin(row_error))], offsets[int(np.argmin(lateral_error))]
+
+
+def grid_deviations(pitch: float) -> list[float]:
+    """|rendered - photographed| [px] for both transverse rows and both longitudinal lines on rows 96..136."""
+    horizon = 79.5 - CameraModel().focal * np.tan(np.radians(pitch))
+    first_line, left_line = fit_grid_placement(horizon)
+    world = grid_world(first_line, left_line % 1.0)
+    body = BodyState(x=2.0 - PARAMS.camera_ahead, z=5.0, yaw=0.0, elevation=-PARAMS.origin_below_ground,
+                     terrain_pitch=pitch)
+    grey = Renderer(world).render(camera_pose(body, PARAMS)).mean(axis=2)
+    column_profile = grey[:, 150:170].mean(axis=1)
+    deviations = []
+    for expected in GRID_ROWS:
+        rows = np.arange(int(expected) - 4, int(expected) + 5)
+        darkness = np.clip(200 - column_profile[rows], 0, None)
+        assert darkness.sum() > 0, f"no transverse line near row {expected}"
+        deviations.append(abs((rows * darkness).sum() / darkness.sum() - expected))
+    for v in range(96, 137, 4):
+        if any(abs(v - row) < 4 for row in GRID_ROWS):
+            continue
+        dark = np.flatnonzero(grey[v] < 100)
+        for a, b in GRID_LONGITUDINAL:
+            expected = a * v + b
+            near = dark[np.abs(dark - expected) < 6]
+            assert near.size, f"no grid line near u={expected:.1f} on row {v}"
+            deviations.append(abs(near.mean() - expected))
+    return deviations
+
+
+def test_a_level_rover_renders_the_calibration_grid_within_two_pixels():
+    level = grid_deviations(0.0)
+    assert np.mean(level) <= 2.0 and max(level) <= 2.6
+    # The photo's longitudinal lines meet 0.8 px above the image centre (sim-facts §1): a rover
+    # pitched 0.4 deg nose down. Rendered so, every line falls within a pixel.
+    assert max(grid_deviations(0.4)) <= 1.0
+
+
+def test_positive_pitch_is_nose_down_and_positive_roll_raises_the_right_side():
+    world = flat_world()
+    renderer = Renderer(world)
+    level = CameraPose(x=100.0, z=100.0, height=0.2144, yaw=0.0)
+
+    def horizon_rows(pose):
+        image = renderer.render(pose).mean(axis=2)
+        floor = image > 170
+        return floor[:, 20].argmax(), floor[:, 300].argmax()
+
+    left, right = horizon_rows(level)
+    down_left, down_right = horizon_rows(replace(level, pitch=5.0))
+    assert down_left < left - 5 and down_right < right - 5  # looking down: the horizon moves up
+    roll_left, roll_right = horizon_rows(replace(level, roll=5.0))
+    assert roll_right > roll_left + 5  # right side up: the horizon drops on the right of the image
+
+
+def test_a_sample_ahead_is_rock_coloured_and_not_terrain():
+    world = flat_world()
+    renderer = Renderer(world)
+    pose = CameraPose(x=100.0, z=100.0, height=0.2144, yaw=0.0)
+    image = renderer.render(pose, np.array([[101.5, 100.0, 0.18]]))
+    rock = color_thresh(image, PERCEPTION.rock_low, PERCEPTION.rock_high)
+    ys, xs = rock.nonzero()
+    assert 100 < rock.sum() < 1500  # example_rock1.jpg shows 270 px for a sample about 1.5 m ahead
+    assert abs(xs.mean() - 159.5) < 3 and ys.mean() > 79.5
+    assert not color_thresh(image, PERCEPTION.terrain_low, PERCEPTION.terrain_high)[rock > 0].any()
+    hidden = renderer.render(replace(pose, yaw=180.0), np.array([[101.5, 100.0, 0.18]]))
+    assert color_thresh(hidden, PERCEPTION.rock_low, PERCEPTION.rock_high).sum() == 0
+
+
+@pytest.fixture(scope="module")
+def unity(unity_dir, ground_truth_path):
+    return unity_world(ground_truth_path, unity_dir / "terrain_height_zx_513.npy",
+                       unity_dir / "sample_spawn_points_xz.csv")
+
+
+def test_thresholds_classify_rendered_frames_like_the_recorded_ones(unity, dataset_dir):
+    """Shipped thresholds on frames rendered at the dataset's poses agree with the real frames."""
+    renderer = Renderer(unity)
+    with open(dataset_dir / "robot_log.csv", newline="") as handle:
+        rows = list(csv.reader(handle, delimiter=";"))[1::10]
+    agreement, rendered_rock, real_rock = [], 0, 0
+    for row in rows:
+        x, z, pitch, yaw, roll = (float(row[i]) for i in (5, 6, 7, 8, 9))
+        body = replace(settle(BodyState(x=x, z=z, yaw=yaw), PARAMS, unity),
+                       terrain_pitch=(pitch + 180) % 360 - 180, roll=(roll + 180) % 360 - 180)
+        rendered = renderer.render(camera_pose(body, PARAMS))
+        rendered = cv2.imdecode(cv2.imencode(".jpg", rendered, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_COLOR)
+        real = cv2.cvtColor(cv2.imread(str(dataset_dir / "IMG" / row[0].split("/")[-1])), cv2.COLOR_BGR2RGB)
+        sim_floor = color_thresh(rendered, PERCEPTION.terrain_low, PERCEPTION.terrain_high)[85:]
+        real_floor = color_thresh(real, PERCEPTION.terrain_low, PERCEPTION.terrain_high)[85:]
+        agreement.append((sim_floor == real_floor).mean())
+        rendered_rock += color_thresh(rendered, PERCEPTION.rock_low, PERCEPTION.rock_high).sum()
+        real_rock += color_thresh(real, PERCEPTION.rock_low, PERCEPTION.rock_high).sum()
+    assert np.mean(agreement) > 0.85  # floor vs wall/boulder below the horizon, pixel by pixel
+    assert np.median(agreement) > 0.95
+    # No samples are rendered here: walls, floor and boulders must not look like one. The real
+    # frames' few rock pixels are the one real sample the recording passes.
+    assert rendered_rock <= 20 < real_rock < 200
+
+
+def test_rendered_frames_are_not_trivially_thresholded(unity):
+    """Lighting varies: floor pixels spread over tens of levels and shadowed floor falls below the threshold."""
+    sim_image = Renderer(unity).render(camera_pose(settle(BodyState(x=99.67, z=85.589, yaw=56.8), PARAMS, unity),
+                                                   PARAMS))
+    floor = sim_image[120:].reshape(-1, 3).astype(int)
+    assert np.percentile(floor[:, 0], 95) - np.percentile(floor[:, 0], 5) > 20
+    walls = sim_image[40:75].reshape(-1, 3)
+    assert 0.02 < (walls.max(axis=1) > 60).mean() < 0.98

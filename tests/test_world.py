@@ -1,0 +1,96 @@
+"""Worlds: the Unity world rebuilt from its files and the procedurally generated canyons."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+import numpy as np
+import pytest
+
+from rover.dynamics import SimParams, blocked_points, footprint
+from rover.world import UNITY_START, generate_world, load_heights, load_spawn_points, unity_world
+
+
+@pytest.fixture(scope="module")
+def unity(unity_dir, ground_truth_path):
+    return unity_world(ground_truth_path, unity_dir / "terrain_height_zx_513.npy",
+                       unity_dir / "sample_spawn_points_xz.csv")
+
+
+def test_unity_world_matches_its_files(unity, ground_truth_path):
+    assert unity.start == UNITY_START and len(unity.spawn_points) == 33
+    truth = cv2.imread(str(ground_truth_path), cv2.IMREAD_GRAYSCALE) > 0
+    assert np.array_equal(unity.ground_truth > 0, truth)
+    assert unity.height_at(99.67, 85.589) == pytest.approx(0.0, abs=1e-3)
+    assert unity.heights.max() > 30  # the canyon walls reach 38.7 m
+
+
+def test_every_recorded_position_is_drivable_and_every_mapped_cell_is_free(unity, dataset_dir):
+    with open(dataset_dir / "robot_log.csv", newline="") as handle:
+        rows = list(csv.reader(handle, delimiter=";"))[1:]
+    xz = np.array([[float(r[5]), float(r[6])] for r in rows])
+    assert not unity.is_blocked(xz[:, 0], xz[:, 1]).any()
+    rows_, cols = np.nonzero(unity.ground_truth)
+    blocked = unity.is_blocked(cols + 0.5, rows_ + 0.5)
+    assert blocked.mean() < 0.01
+
+
+def test_isolated_unmapped_floor_becomes_boulders(unity):
+    assert unity.is_blocked(94.2, 83.8) and unity.is_blocked(97.8, 79.8)  # two of the scene's obstacle rocks
+    assert unity.height_at(94.2, 83.8) > SimParams().body_front  # tall enough to be seen and to stop the rover
+
+
+def test_spawn_points_and_start_are_free(unity):
+    assert not unity.is_blocked(unity.spawn_points[:, 0], unity.spawn_points[:, 1]).any()
+    assert blocked_points(unity, *unity.start, 56.8, footprint(SimParams())) == 0
+
+
+def test_bad_world_files_are_named(tmp_path):
+    bad_csv = tmp_path / "spawns.csv"
+    bad_csv.write_text("index,x,z\n1,abc,3\n")
+    with pytest.raises(ValueError, match="spawns.csv:2"):
+        load_spawn_points(bad_csv)
+    bad_npy = tmp_path / "h.npy"
+    np.save(bad_npy, np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="square"):
+        load_heights(bad_npy, 0.1)
+
+
+@pytest.fixture(scope="module")
+def generated():
+    return generate_world(7)
+
+
+def test_generated_world_is_a_function_of_its_seed(generated):
+    again = generate_world(7)
+    assert np.array_equal(generated.heights, again.heights) and np.array_equal(generated.albedo, again.albedo)
+    assert not np.array_equal(generate_world(8).ground_truth, generated.ground_truth)
+
+
+def test_generated_world_is_one_canyon_network_with_narrow_branches_and_boulders(generated):
+    truth = generated.ground_truth > 0
+    assert 1500 < truth.sum() < 8000
+    count, labels = cv2.connectedComponents(truth.astype(np.uint8))
+    start_label = labels[int(generated.start[1]), int(generated.start[0])]
+    assert start_label > 0 and (labels == start_label).sum() > 0.9 * truth.sum()  # one connected network
+    width = 2 * cv2.distanceTransform(truth.astype(np.uint8), cv2.DIST_L2, 5)
+    assert width.max() <= 2 * 11 + 2  # junctions up to 11 m radius, canyons up to 15 m wide
+    _, _, stats, _ = cv2.connectedComponentsWithStats(generated.blocked.astype(np.uint8), connectivity=8)
+    islands = stats[1:, cv2.CC_STAT_AREA] * generated.resolution ** 2  # [m^2] blocked patches
+    assert ((islands > 0.5) & (islands < 10)).sum() >= 5  # free-standing boulders
+    skeleton_ends = cv2.filter2D(truth.astype(np.uint8), -1, np.ones((9, 9), np.float32)) < 30
+    assert (skeleton_ends & truth).any()  # narrow canyons and their tips
+
+
+def test_generated_world_walls_slope_and_spawns_are_near_walls(generated):
+    assert len(generated.spawn_points) >= 30
+    assert not generated.is_blocked(generated.spawn_points[:, 0], generated.spawn_points[:, 1]).any()
+    free = (~generated.blocked).astype(np.uint8)
+    clearance = cv2.distanceTransform(free, cv2.DIST_L2, 5) * generated.resolution
+    rows, cols = generated.cell(generated.spawn_points[:, 0], generated.spawn_points[:, 1])
+    assert np.median(clearance[rows, cols]) < 1.5
+    heights = generated.heights
+    wall = heights > 1.0
+    assert 0.0 < np.percentile(np.hypot(*np.gradient(heights, generated.resolution))[wall], 50) < 10.0
+    assert blocked_points(generated, *generated.start, 0.0, footprint(SimParams())) == 0
