@@ -30,6 +30,7 @@ class Controller:
         self.ground_truth = ground_truth
         self.clock = clock
         self.perceiver = Perceiver(config.perception, config.mapping)
+        self.insets = supporting_functions.InsetRenderer(ground_truth)
         self.state = RoverState.fresh(config.mapping.world_size, config.mapping)
         self.bad_telemetry = 0
         self.last_telemetry: Telemetry | None = None  # the last usable telemetry (for the status)
@@ -137,8 +138,8 @@ class Controller:
         command = guard_pickup(command, telemetry)
         if not state.sample_positions:
             state.sample_positions = tuple(zip(telemetry.samples_x, telemetry.samples_y))
-        inset1, inset2 = supporting_functions.create_output_images(
-            state.worldmap.image(), perception.vision_image, self.ground_truth, mission_time=now,
+        inset1, inset2 = self.insets.render(
+            state.worldmap.image(), perception.vision_image, mission_time=now,
             detections=state.rocks_located, samples=state.sample_positions, collected=state.samples_collected)
         return encode_command(command, inset1, inset2)
 

@@ -180,18 +180,23 @@ class Perceiver:
         self._rock = (np.array(config.rock_low, np.uint8), np.array(config.rock_high, np.uint8))
         self._td_to_ground = top_down_to_ground(config)
         rows, cols = np.mgrid[0:TOP_DOWN_HEIGHT, 0:TOP_DOWN_WIDTH]
-        self._forward = ((self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]).ravel()).astype(np.float32)
-        self._left = ((self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]).ravel()).astype(np.float32)
-        dists, angles = to_polar(self._forward, self._left)
-        self._dists, self._angles = dists.astype(np.float32), angles.astype(np.float32)
-        lattice = (rows % config.map_stride == 0) & (cols % config.map_stride == 0)
-        self._in_range = (dists <= config.map_range) & lattice.ravel()
-        self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._label_lut = np.zeros(256, np.uint8)
-        self._label_lut[[0, 1, 2, 3]] = (OBSTACLE, ROCK, NAVIGABLE, NAVIGABLE)  # bit 0 rock, bit 1 terrain
+        forward = self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]
+        left = self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]
+        dists, angles = to_polar(forward, left)
+        self._dists, self._angles = dists.ravel().astype(np.float32), angles.ravel().astype(np.float32)
+        # The mapping lattice: every map_stride-th top-down pixel within map_range.
+        stride = config.map_stride
+        self._lattice_in_range = (dists[::stride, ::stride] <= config.map_range).astype(np.uint8)
+        self._lattice_forward = forward[::stride, ::stride].ravel().astype(np.float32)
+        self._lattice_left = left[::stride, ::stride].ravel().astype(np.float32)
+        self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
+                                    [max(forward.min(), config.camera_forward + 0.05), left.max(), 1.0],
+                                    [max(forward.min(), config.camera_forward + 0.05), left.min(), 1.0]])
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}
 
-    def homographies(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-        """(image -> ground [m], top-down -> image) for the pose's pitch and roll, cached when quantised."""
+    def homographies(self, pose: Pose) -> tuple[np.ndarray, np.ndarray, int]:
+        """(image -> ground [m], top-down -> image, first image row the top-down view samples)
+        for the pose's pitch and roll, cached for pitch and roll quantised to tilt_quantum."""
         step = self.config.tilt_quantum
         pitch, roll = signed_angle(pose.pitch), signed_angle(pose.roll)
         if not self.config.pose_aware:
@@ -203,28 +208,42 @@ class Perceiver:
         if key is not None:
             pitch, roll = key[0] * step, key[1] * step
         to_ground = image_to_ground(self.config, pitch, roll)
-        result = (to_ground, np.linalg.inv(to_ground) @ self._td_to_ground)
+        to_image = np.linalg.inv(to_ground)
+        first_row = self._first_row(to_image)
+        result = (to_ground, to_image @ self._td_to_ground, first_row)
         if key is not None:
             if len(self._cache) >= 4096:
                 self._cache.clear()
             self._cache[key] = result
         return result
 
+    def _first_row(self, to_image: np.ndarray) -> int:
+        """Topmost image row inside the top-down view's ground footprint (its quadrilateral clipped to the image)."""
+        corners = self._footprint @ to_image.T
+        quad = np.float32(corners[:, :2] / corners[:, 2:])[[0, 1, 3, 2]]
+        frame = np.float32([[0, 0], [IMAGE_WIDTH - 1, 0], [IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1], [0, IMAGE_HEIGHT - 1]])
+        area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), frame)
+        if area <= 0 or visible is None:
+            return 0
+        return int(np.clip(np.floor(visible[:, 0, 1].min()) - 1, 0, IMAGE_HEIGHT - 1))
+
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""
-        _, td_to_image = self.homographies(pose)
+        _, td_to_image, _ = self.homographies(pose)
         return cv2.warpPerspective(image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
 
     def perceive(self, image: np.ndarray, pose: Pose) -> Perception:
         """Classify one (160, 320, 3) RGB uint8 frame taken at ``pose``."""
         cfg = self.config
-        to_ground, td_to_image = self.homographies(pose)
-        terrain = cv2.inRange(image, *self._terrain)
-        rock = cv2.inRange(image, *self._rock)
-        # Image labels without a per-pixel branch: terrain bit 1, rock bit 0, +1 so 0 means "outside".
-        bits = cv2.bitwise_or(cv2.bitwise_and(terrain, 2), cv2.bitwise_and(rock, 1))
-        labels_image = cv2.LUT(bits, self._label_lut)
+        to_ground, td_to_image, first_row = self.homographies(pose)
+        ground = image[first_row:]  # rows above never reach the top-down view
+        terrain = cv2.inRange(ground, *self._terrain)
+        rock = cv2.inRange(ground, *self._rock)
+        # Labels in one pass, 1 + 2·terrain + rock (masks are 0/255): 1 obstacle, 2 rock, 3 navigable
+        # (4, both, cannot happen with terrain's bright blue and rock's dark blue); 0 = outside the view.
+        labels_image = np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH), np.uint8)
+        cv2.addWeighted(terrain, 2.0 / 255.0, rock, 1.0 / 255.0, 1.0, dst=labels_image[first_row:])
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
@@ -233,29 +252,39 @@ class Perceiver:
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
-            nav_dists=self._dists[nav_idx], nav_angles=self._angles[nav_idx],
-            obs_dists=self._dists[obs_idx], obs_angles=self._angles[obs_idx],
+            nav_dists=self._dists.take(nav_idx), nav_angles=self._angles.take(nav_idx),
+            obs_dists=self._dists.take(obs_idx), obs_angles=self._angles.take(obs_idx),
             labels=labels,
         )
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
-            perception.nav_cells = self._world_cells(nav_idx[self._in_range[nav_idx]], pose)
-            perception.obs_cells = self._world_cells(obs_idx[self._in_range[obs_idx]], pose)
+            stride = cfg.map_stride
+            lattice = (labels[::stride, ::stride] * self._lattice_in_range).ravel()
+            seen = np.flatnonzero(lattice)
+            cells, kept = self._world_cells(seen, pose)
+            classes = lattice.take(seen)[kept]
+            perception.nav_cells = cells[classes == NAVIGABLE]
+            perception.obs_cells = cells[classes == OBSTACLE]
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
-            self._locate_rocks(rock, to_ground, pose, perception)
+            self._locate_rocks(rock, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, idx: np.ndarray, pose: Pose) -> np.ndarray:
-        """Flat world cell index (y·size + x) of the top-down pixels ``idx``, off-map ones dropped."""
-        wx, wy = rover_to_world(self._forward[idx], self._left[idx], pose)
-        xi, yi = np.floor(wx).astype(np.int64), np.floor(wy).astype(np.int64)
+    def _world_cells(self, idx: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """(flat world cell y·size + x of the on-map points, which of the lattice points ``idx`` are on the map)."""
+        wx, wy = rover_to_world(self._lattice_forward.take(idx), self._lattice_left.take(idx), pose)
+        # floor() for anything above -1 m, and at most -1 below: off-map either way.
+        xi = (wx + 1.0).astype(np.int32) - 1
+        yi = (wy + 1.0).astype(np.int32) - 1
         size = self.world_size
-        keep = (xi >= 0) & (xi < size) & (yi >= 0) & (yi < size)
-        return yi[keep] * size + xi[keep]
+        kept = (xi.astype(np.uint32) < size) & (yi.astype(np.uint32) < size)
+        return (yi[kept] * size + xi[kept]).astype(np.int64), kept
 
-    def _locate_rocks(self, rock: np.ndarray, to_ground: np.ndarray, pose: Pose, perception: Perception) -> None:
-        """Each yellow blob's base (its lowest row, at its centroid column) projected onto the ground."""
+    def _locate_rocks(self, rock: np.ndarray, first_row: int, to_ground: np.ndarray, pose: Pose,
+                      perception: Perception) -> None:
+        """Each yellow blob's base (its lowest row, at its centroid column) projected onto the ground.
+
+        ``rock`` is the rock mask of the image rows from ``first_row`` down."""
         count, _, stats, centroids = cv2.connectedComponentsWithStats(rock, connectivity=8)
         # The homography's w changes sign at the horizon; the image's bottom centre is ground in front.
         front = to_ground[2] @ np.array([(IMAGE_WIDTH - 1) / 2, IMAGE_HEIGHT - 1, 1.0])
@@ -263,7 +292,7 @@ class Perceiver:
         for label in range(1, count):
             if stats[label, cv2.CC_STAT_AREA] < self.config.rock_min_pixels:
                 continue
-            base_v = stats[label, cv2.CC_STAT_TOP] + stats[label, cv2.CC_STAT_HEIGHT] - 0.5
+            base_v = first_row + stats[label, cv2.CC_STAT_TOP] + stats[label, cv2.CC_STAT_HEIGHT] - 0.5
             u = centroids[label, 0]
             g = to_ground @ np.array([u, base_v, 1.0])
             if g[2] * front <= 0:

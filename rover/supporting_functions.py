@@ -25,6 +25,7 @@ import numpy as np
 LOCATED_RADIUS = 3.0  # [m] a detection this close to a sample locates it (strictly closer, as the starter)
 _FONT = cv2.FONT_HERSHEY_COMPLEX
 _WHITE = (255, 255, 255)
+_LINE_HEIGHT, _LINE_BASELINE = 15, 10  # [px] text line pitch and baseline within a line, as the starter
 
 
 @dataclass(frozen=True)
@@ -40,8 +41,14 @@ def truth_mask(ground_truth: np.ndarray) -> np.ndarray:
 
 def navigable_cells(worldmap_image: np.ndarray) -> np.ndarray:
     """Boolean map of the cells counted as navigable: navigable evidence present and >= obstacle's."""
-    nav = worldmap_image[..., 2]
-    return (nav > 0) & (nav >= worldmap_image[..., 0])
+    return _navigable_u8(worldmap_image) > 0
+
+
+def _navigable_u8(worldmap_image: np.ndarray) -> np.ndarray:
+    """:func:`navigable_cells` as a 0/255 uint8 mask (OpenCV's channel ops are several times faster)."""
+    nav = cv2.extractChannel(worldmap_image, 2)
+    obs = cv2.extractChannel(worldmap_image, 0)
+    return cv2.bitwise_and(cv2.compare(nav, obs, cv2.CMP_GE), cv2.compare(nav, 0, cv2.CMP_GT))
 
 
 def map_metrics(worldmap_image: np.ndarray, ground_truth: np.ndarray) -> MapMetrics:
@@ -84,30 +91,92 @@ def map_overlay(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = No
     """The world map north-up (uint8 RGB, row 0 = north), the ground truth added in green at ``truth_weight``."""
     plot = worldmap_image
     if ground_truth is not None:
-        green = np.zeros_like(plot)
-        green[..., 1] = truth_mask(ground_truth).astype(np.uint8) * 255
-        plot = cv2.addWeighted(plot, 1.0, green, truth_weight, 0.0)
+        plot = cv2.add(plot, _truth_layer(truth_mask(ground_truth), truth_weight))
     return np.ascontiguousarray(plot[::-1])
 
 
-def inset_image1(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None, *, mission_time: float = 0.0,
-                 metrics: MapMetrics | None = None, located: int = 0, collected: int = 0,
-                 samples: Sequence[tuple[float, float]] = (), located_mask: Sequence[bool] = ()) -> np.ndarray:
-    """The world map north-up (uint8 RGB, (size, size, 3)), the ground truth blended in green at half
-    strength, located samples as white squares, and the mission numbers written on it."""
-    plot = map_overlay(worldmap_image, ground_truth)
-    size = plot.shape[0]
-    for (x, y), found in zip(samples, located_mask):
-        if found:
-            col, row = int(x), size - 1 - int(y)
-            plot[max(row - 2, 0):row + 2, max(col - 2, 0):col + 2] = 255
-    lines = [f"Time: {mission_time:.1f} s"]
-    if metrics is not None:
-        lines += [f"Mapped: {metrics.mapped_pct:.1f}%", f"Fidelity: {metrics.fidelity_pct:.1f}%"]
-    lines += ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
-    for i, text in enumerate(lines):
-        cv2.putText(plot, text, (0, 10 + 15 * i), _FONT, 0.4, _WHITE, 1)
-    return plot
+def _truth_layer(truth: np.ndarray, weight: float) -> np.ndarray:
+    """The green layer cv2.addWeighted(map, 1, truth * 255, weight, 0) adds, precomputed as uint8."""
+    layer = np.zeros((*truth.shape, 3), np.uint8)
+    layer[..., 1] = truth * np.uint8(round(255 * weight))
+    return layer
+
+
+class InsetRenderer:
+    """Draws and encodes the two insets, holding what stays the same from frame to frame.
+
+    The ground truth's green layer and cell count are computed once; each distinct text line is
+    rendered once and then stamped, since putText is the slowest step of drawing a frame's inset.
+    """
+
+    _MAX_CACHED_LINES = 512
+
+    def __init__(self, ground_truth: np.ndarray | None = None, truth_weight: float = 0.5):
+        self.truth = None if ground_truth is None else truth_mask(ground_truth)
+        self._truth_cells = 0 if self.truth is None else int(np.count_nonzero(self.truth))
+        self._layer = None if self.truth is None else _truth_layer(self.truth, truth_weight)
+        self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
+        self._lines: dict[str, np.ndarray] = {}
+
+    def metrics(self, worldmap_image: np.ndarray) -> MapMetrics | None:
+        """Mapped and fidelity of ``worldmap_image`` (as :func:`map_metrics`); None without ground truth."""
+        if self.truth is None:
+            return None
+        found = _navigable_u8(worldmap_image)
+        good = cv2.countNonZero(cv2.bitwise_and(found, self._truth_u8))
+        total = cv2.countNonZero(found)
+        return MapMetrics(mapped_pct=100.0 * good / max(self._truth_cells, 1),
+                          fidelity_pct=100.0 * good / total if total else 0.0)
+
+    def inset1(self, worldmap_image: np.ndarray, *, mission_time: float = 0.0, metrics: MapMetrics | None = None,
+               located: int = 0, collected: int = 0, samples: Sequence[tuple[float, float]] = (),
+               located_mask: Sequence[bool] = ()) -> np.ndarray:
+        """The world map north-up (uint8 RGB, (size, size, 3)), the ground truth blended in green,
+        located samples as white squares, and Time / Mapped / Fidelity / Rocks written on it."""
+        plot = worldmap_image if self._layer is None else cv2.add(worldmap_image, self._layer)
+        plot = np.ascontiguousarray(plot[::-1])
+        size = plot.shape[0]
+        for (x, y), found in zip(samples, located_mask):
+            if found:
+                col, row = int(x), size - 1 - int(y)
+                plot[max(row - 2, 0):row + 2, max(col - 2, 0):col + 2] = 255
+        lines = [f"Time: {mission_time:.1f} s"]
+        if metrics is not None:
+            lines += [f"Mapped: {metrics.mapped_pct:.1f}%", f"Fidelity: {metrics.fidelity_pct:.1f}%"]
+        lines += ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
+        for i, text in enumerate(lines):
+            strip = plot[_LINE_HEIGHT * i:_LINE_HEIGHT * (i + 1)]
+            cv2.bitwise_or(strip, self._line_mask(text, plot.shape[1])[:len(strip)], dst=strip)
+        return plot
+
+    def _line_mask(self, text: str, width: int) -> np.ndarray:
+        mask = self._lines.get(text)
+        if mask is None or mask.shape[1] != width:
+            canvas = np.zeros((_LINE_HEIGHT, width, 3), np.uint8)
+            cv2.putText(canvas, text, (0, _LINE_BASELINE), _FONT, 0.4, _WHITE, 1)
+            if len(self._lines) >= self._MAX_CACHED_LINES:
+                self._lines.clear()
+            mask = self._lines[text] = canvas
+        return mask
+
+    def render(self, worldmap_image: np.ndarray, vision_image: np.ndarray, *, mission_time: float = 0.0,
+               detections: Iterable[tuple[float, float]] = (), samples: Sequence[tuple[float, float]] = (),
+               collected: int = 0) -> tuple[str, str]:
+        """The two insets as base64 JPEG: the annotated world map and the vision image.
+
+        ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
+        fidelity and mapped are shown only with a ground truth.
+        """
+        located_mask = located_samples(detections, samples)
+        inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=self.metrics(worldmap_image),
+                             located=int(located_mask.sum()), collected=collected, samples=samples,
+                             located_mask=located_mask)
+        return encode_jpeg_b64(inset1), encode_jpeg_b64(inset_image2(vision_image))
+
+
+def inset_image1(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None, **kwargs) -> np.ndarray:
+    """:meth:`InsetRenderer.inset1` for a one-off picture (keywords as there)."""
+    return InsetRenderer(ground_truth).inset1(worldmap_image, **kwargs)
 
 
 def inset_image2(vision_image: np.ndarray) -> np.ndarray:
@@ -116,16 +185,9 @@ def inset_image2(vision_image: np.ndarray) -> np.ndarray:
 
 
 def create_output_images(worldmap_image: np.ndarray, vision_image: np.ndarray,
-                         ground_truth: np.ndarray | None = None, *, mission_time: float = 0.0,
-                         detections: Iterable[tuple[float, float]] = (),
-                         samples: Sequence[tuple[float, float]] = (), collected: int = 0) -> tuple[str, str]:
-    """The two insets as base64 JPEG: the annotated world map (:func:`inset_image1`) and the vision image.
+                         ground_truth: np.ndarray | None = None, **kwargs) -> tuple[str, str]:
+    """The two insets as base64 JPEG for a one-off call; see :meth:`InsetRenderer.render` (keywords as there).
 
-    ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
-    fidelity and mapped are shown only when ``ground_truth`` is given.
+    A controller keeps one :class:`InsetRenderer` instead, which reuses the ground truth and text.
     """
-    located_mask = located_samples(detections, samples)
-    metrics = map_metrics(worldmap_image, ground_truth) if ground_truth is not None else None
-    inset1 = inset_image1(worldmap_image, ground_truth, mission_time=mission_time, metrics=metrics,
-                          located=int(located_mask.sum()), collected=collected, samples=samples, located_mask=located_mask)
-    return encode_jpeg_b64(inset1), encode_jpeg_b64(inset_image2(vision_image))
+    return InsetRenderer(ground_truth).render(worldmap_image, vision_image, **kwargs)

@@ -79,10 +79,10 @@ def test_real_grid_warps_to_ten_pixel_cells(calibration_dir):
 def test_pose_aware_homography_reduces_to_calibration_at_zero_tilt():
     calibrated = dataclasses.replace(CONFIG, geometry="calibrated")
     perceiver = Perceiver(calibrated)
-    to_ground, _ = perceiver.homographies(Pose(0.0, 0.0, 0.0, 0.0, 0.0))
+    to_ground, _, _ = perceiver.homographies(Pose(0.0, 0.0, 0.0, 0.0, 0.0))
     expected = top_down_to_ground(calibrated) @ calibrated_warp(calibrated)
     np.testing.assert_allclose(to_ground, expected / expected[2, 2], atol=1e-12)
-    tilted, _ = perceiver.homographies(Pose(0.0, 0.0, 0.0, 2.0, 358.0))
+    tilted, _, _ = perceiver.homographies(Pose(0.0, 0.0, 0.0, 2.0, 358.0))
     assert np.abs(tilted - to_ground).max() > 1e-3  # and does correct tilted frames
 
 
