@@ -41,7 +41,7 @@ class CameraModel:
     margin: int = 24  # [px] extra level-view border that pitch/roll can rotate into view
     nominal_height: float = 0.2144  # [m] camera above flat floor; spaces the near depth samples
     far: float = 150.0  # [m] farthest terrain sample
-    far_ratio: float = 1.03  # depth growth per sample beyond the per-row near samples
+    far_ratio: float = 1.04  # depth growth per sample beyond the per-row near samples
     jpeg_quality: int = 75
 
     @property

@@ -88,8 +88,8 @@ class MissionTracker:
     counted_this_span: bool = False
 
     def update(self, info: dict) -> None:
-        body, applied, now = info["body"], info["applied"], info["time"]
-        if applied.throttle == 0.0:
+        body, requested, now = info["body"], info["requested"], info["time"]
+        if requested.throttle == 0.0:
             self.stuck_anchor = self.stuck_since = None
             return
         here = (body.x, body.z)
@@ -211,6 +211,7 @@ class _Video:
 
 def run_mission(options: MissionOptions) -> dict:
     """Run one mission and write the report files; returns the report dict (see the module docstring)."""
+    cv2.setNumThreads(1)  # lock-step with the controller: OpenCV's worker threads only contend for the cores
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     load_config(options.config_path)  # fail early, in this process, on a bad config
@@ -283,8 +284,8 @@ def run_mission(options: MissionOptions) -> dict:
         "sim_time_s": round(sim.time, 4),
         "wall_time_s": round(wall_time, 3),
         "frames": sim.frames,
-        "mapped_pct": round(metrics.mapped_pct, 2),
-        "fidelity_pct": round(metrics.fidelity_pct, 2),
+        "mapped_pct": round(float(metrics.mapped_pct), 2),
+        "fidelity_pct": round(float(metrics.fidelity_pct), 2),
         "samples_total": sim.samples_total,
         "samples_located": status.get("samples_located"),
         "samples_collected": info["samples_collected"],
@@ -293,6 +294,7 @@ def run_mission(options: MissionOptions) -> dict:
         "stuck_events": tracker.stuck_events,
         "max_stuck_s": round(tracker.max_stuck_s, 3),
         "dropped_commands": sim.dropped_commands,
+        "controller_bad_telemetry": status.get("bad_telemetry"),
         "all_home": progress["done"],
         "frozen_by_pickup": progress["frozen"],
         "options": asdict(options),

@@ -310,5 +310,6 @@ class RoverSim:
             "samples_collected": sum(s.stage == "collected" for s in self.samples),
             "body": self.body,
             "applied": self.applied,
+            "requested": self.stored,
             "contact": self.body.contact,
         }

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+import cv2
+
 from rover.config import ConfigError
 from rover.mission import MissionOptions, add_world_arguments, build_world
 from rover.sim_client import SimClient
@@ -26,6 +28,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--port: {args.port} is not a TCP port")
     if not 0 < args.frame_dt <= 1.0:
         raise ConfigError(f"--frame-dt must be within (0, 1] s, got {args.frame_dt}")
+    cv2.setNumThreads(1)  # lock-step with the controller: OpenCV's worker threads only contend for the cores
     world = build_world(MissionOptions(world_seed=args.world_seed, map_path=args.map_path,
                                        heights_path=args.heights_path, spawns_path=args.spawns_path))
     sim = RoverSim(world, culture=args.culture, frame_dt=args.frame_dt)

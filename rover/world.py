@@ -108,7 +108,7 @@ def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.n
     speckle = _smooth_noise(rng, n, 0.25 / res)
     floor_light = (1.0 + 0.09 * large + 0.05 * fine + 0.02 * speckle
                    - params.floor_shadow_depth * np.exp(-floor_distance / params.floor_shadow_range))
-    wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.25 * fine + 0.15 * speckle + 0.1 * large)
+    wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large)
     foot = cv2.dilate(heights.astype(np.float32), np.ones((5, 5), np.uint8))  # dark right to the wall's foot
     wall_mix = np.clip(foot / 0.05, 0.0, 1.0)[..., None]
     floor = np.asarray(FLOOR_COLOUR, np.float32) * floor_light[..., None]

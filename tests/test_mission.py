@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 
 import cv2
+import pytest
 
-from rover.mission import MissionOptions, run_mission
+from rover.config import ConfigError
+from rover.dynamics import BodyState, Control
+from rover.mission import MissionOptions, MissionTracker, run_mission
 
 REPORT_KEYS = {"world", "seed", "sim_time_s", "wall_time_s", "frames", "mapped_pct", "fidelity_pct",
                "samples_total", "samples_located", "samples_collected", "returned_home",
@@ -37,3 +40,34 @@ def test_same_seeds_give_the_same_report(tmp_path):
     first = once("a")
     assert first == once("b")
     assert first["final_distance_to_start_m"] > 0.5  # it drove somewhere
+
+
+def test_german_culture_telemetry_is_understood_by_the_controller(tmp_path):
+    report = run_mission(MissionOptions(seed=1, world_seed=0, max_time=4.0, out_dir=str(tmp_path), video=False,
+                                        in_process=True, progress=False, culture="de"))
+    assert report["controller_bad_telemetry"] == 0 and report["dropped_commands"] == 0
+
+
+def test_unity_world_needs_all_three_files(tmp_path, ground_truth_path):
+    with pytest.raises(ConfigError, match="--heights"):
+        run_mission(MissionOptions(map_path=str(ground_truth_path), out_dir=str(tmp_path), progress=False))
+
+
+def frame(t, x, throttle):
+    return {"time": t, "body": BodyState(x=x, z=0.0, yaw=0.0), "requested": Control(throttle=throttle)}
+
+
+def test_stuck_spans_count_time_with_throttle_and_no_progress():
+    tracker = MissionTracker(start=(0.0, 0.0))
+    t = 0.0
+    for _ in range(100):  # 4 s pushing against something
+        t += 0.04
+        tracker.update(frame(t, 10.0, 0.5))
+    for i in range(50):  # driving away: progress resets the span
+        t += 0.04
+        tracker.update(frame(t, 10.0 + 0.06 * i, 0.5))
+    for _ in range(100):  # parked with no throttle: not stuck
+        t += 0.04
+        tracker.update(frame(t, 13.0, 0.0))
+    assert tracker.max_stuck_s == pytest.approx(3.96 + 2 * 0.04)  # until the drive-away passes 0.1 m
+    assert tracker.stuck_events == 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -63,3 +64,12 @@ def test_rover_sim_cli_refuses_a_bad_port():
     result = subprocess.run([sys.executable, "-m", "rover.cli", "sim", "--port", "70000"],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "--port" in result.stderr
+
+
+def test_realtime_paces_simulated_time_to_the_wall_clock(world, drive):
+    sim = RoverSim(world, frame_dt=0.04)
+    sim.reset(seed=1)
+    started = time.monotonic()
+    SimClient(sim, port=drive.port, realtime=True).run(lambda t, info: info["time"] >= 1.0, wall_limit=20.0,
+                                                       connect_limit=10.0)
+    assert time.monotonic() - started >= 0.95
