@@ -208,3 +208,17 @@ def test_rock_sightings_merge():
     assert len(positions) == 2
     assert positions[0] == (pytest.approx(10.1), pytest.approx(10.0333, abs=1e-3))
     assert world.rock_positions(min_sightings=2) == [positions[0]]
+
+
+@pytest.mark.parametrize("pitch, roll", [(0.0, 0.0), (1.4, 0.0), (358.5, 0.0), (0.0, 2.9), (2.5, 357.5), (8.0, 352.0)])
+def test_thresholding_only_the_sampled_rows_changes_nothing(dataset_dir, pitch, roll):
+    """perceive() thresholds only the image rows the top-down view can sample: same labels as the full image."""
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[120])
+    perceiver = Perceiver(CONFIG)
+    pose = Pose(100.0, 100.0, 30.0, pitch, roll)
+    _, td_to_image, first_row = perceiver.homographies(pose)
+    assert first_row > 40  # the sky and the far walls are skipped
+    full = (1 + 2 * color_thresh(image, CONFIG.terrain_low, CONFIG.terrain_high)
+            + color_thresh(image, CONFIG.rock_low, CONFIG.rock_high)).astype(np.uint8)
+    expected = cv2.warpPerspective(full, td_to_image, (320, 160), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    assert np.array_equal(perceiver.perceive(image, pose).labels, expected)
