@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rover.config import Config, MappingConfig, PerceptionConfig
+from rover.config import Config
 from rover.perception import Perception, Perceiver, Pose, WorldMap
 from rover.recording import read_recording
 from rover.replay import replay

@@ -6,10 +6,12 @@ Geometry (sim-facts §1, §9): body frame X forward, Y left, Z up; the camera si
 (X, Y, Z) is u = cx - f·Y/X, v = cy - f·Z/X. Unity pitch (0..360, positive = nose down)
 rotates the body about +Y by +pitch; Unity roll (positive = right side up) about +X by -roll.
 
-Everything that depends only on the configuration is computed once in :class:`Perceiver`:
-the calibrated perspective transform, the rover-frame coordinates of every top-down pixel
-(so distances and angles are table look-ups), the mapping-range mask. Per frame only the
-3x3 tilt correction changes; it is cached for quantised pitch/roll.
+Per frame the ground homography is built for the frame's pitch and roll (geometry "model":
+the camera model alone; "calibrated": the source_points transform times the model's tilt
+correction, equal to the calibration at zero tilt), cached for quantised pitch/roll. The
+image is thresholded (only the rows the view can reach), the class labels are warped to a
+rover-centric top-down view at grid_square_px per metre, and every top-down pixel's distance,
+angle and rover-frame position come from tables computed once in :class:`Perceiver`.
 
 Units: rover-frame distances in metres, angles in radians, counter-clockwise (left) positive;
 world cells are 1 m, row = world y (telemetry y, Unity z), col = world x.

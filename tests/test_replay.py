@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import shutil
@@ -10,6 +11,10 @@ import cv2
 import pytest
 
 from rover.cli import main
+from rover.config import Config
+from rover.recording import read_recording
+from rover.replay import load_ground_truth, replay
+from rover.supporting_functions import map_metrics
 
 HEADER = "Path;SteerAngle;Throttle;Brake;Speed;X_Position;Y_Position;Pitch;Yaw;Roll"
 
@@ -102,3 +107,15 @@ def test_bad_config_exits_2_naming_the_key(dataset_dir, tmp_path, caplog, toml, 
         assert main(["replay", str(dataset_dir), "--config", str(config), "--out", str(tmp_path / "o"),
                      "--no-video"]) == 2
     assert key in caplog.text
+
+
+def test_pose_aware_warp_is_what_lifts_fidelity(dataset_dir, ground_truth_path):
+    """The same replay with the fixed warp paints tilted frames into wrong cells (sim-facts §9)."""
+    recording = read_recording(dataset_dir)
+    truth = load_ground_truth(ground_truth_path, 200)
+    shipped = Config()
+    fixed = dataclasses.replace(shipped, perception=dataclasses.replace(shipped.perception, pose_aware=False))
+    aware = map_metrics(replay(recording, shipped, progress=False).worldmap.image(), truth)
+    unaware = map_metrics(replay(recording, fixed, progress=False).worldmap.image(), truth)
+    assert aware.fidelity_pct > unaware.fidelity_pct + 10
+    assert unaware.fidelity_pct < 90
