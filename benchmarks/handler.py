@@ -26,11 +26,14 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from rover import decision
 from rover.config import Config
 from rover.controller import Controller
 from rover.perception import Perceiver, Pose
-from rover.protocol import format_n2, format_n4
+from rover.protocol import format_n2, format_n4, parse_telemetry
 from rover.recording import read_recording
+from rover.state import RoverState
+from rover.supporting_functions import InsetRenderer
 
 REPO = Path(__file__).resolve().parent.parent
 SAMPLES = ((102.95, 96.36), (61.86, 105.154), (76.47, 78.364), (109.78, 89.84), (21.724, 102.178), (113.27, 12.97))
@@ -164,6 +167,35 @@ def timed(function, *args) -> float:
     return time.perf_counter() - start
 
 
+def stage_breakdown(config: Config, payloads: list[dict], truth: np.ndarray) -> dict[str, float]:
+    """Median [ms] of each step of our handler, run the way Controller._drive runs them."""
+    perceiver = Perceiver(config.perception, config.mapping)
+    insets = InsetRenderer(truth)
+    state = RoverState.fresh(config.mapping.world_size, config.mapping)
+    steps: dict[str, list[float]] = {name: [] for name in
+                                     ("parse + decode", "perception", "map add", "decision", "map image", "insets")}
+    for message in payloads:
+        marks = [time.perf_counter()]
+        telemetry = parse_telemetry(message)
+        marks.append(time.perf_counter())
+        perception = perceiver.perceive(telemetry.image, Pose(telemetry.x, telemetry.y, telemetry.yaw,
+                                                              telemetry.pitch, telemetry.roll))
+        marks.append(time.perf_counter())
+        state.worldmap.add(perception)
+        state.rocks_located = state.worldmap.rock_positions()
+        marks.append(time.perf_counter())
+        decision.decide(state, telemetry, perception, config.decision, 0.0)
+        marks.append(time.perf_counter())
+        image = state.worldmap.image()
+        marks.append(time.perf_counter())
+        insets.render(image, perception.vision_image, mission_time=1.0, detections=state.rocks_located,
+                      samples=SAMPLES)
+        marks.append(time.perf_counter())
+        for (name, times), start, end in zip(steps.items(), marks, marks[1:]):
+            times.append(end - start)
+    return {name: statistics.median(times) * 1e3 for name, times in steps.items()}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--passes", type=int, default=3, help="passes over the dataset")
@@ -197,6 +229,8 @@ def main() -> int:
     print(f"perception  baseline median {base_perceive_ms:.3f} ms | ours median {perceive_ms:.3f} ms "
           f"(target <= 1 ms) | ratio {perceive_ms / base_perceive_ms:.3f}")
     print(f"ours p90 {np.percentile(ours_times, 90) * 1e3:.3f} ms, baseline p90 {np.percentile(base_times, 90) * 1e3:.3f} ms")
+    breakdown = stage_breakdown(config, payloads, truth)
+    print("ours by step (median ms): " + ", ".join(f"{name} {ms:.3f}" for name, ms in breakdown.items()))
     return 0
 
 

@@ -37,6 +37,7 @@ class ReplayResult:
     worldmap: WorldMap
     rows: int  # data rows in the csv
     frames_used: int
+    frames_mapped: int = 0  # used frames within perception.max_tilt, so added to the map
     skipped: list[SkippedRow] = field(default_factory=list)  # csv rows and unreadable images, by row
 
     def metrics(self, ground_truth: np.ndarray | None) -> dict:
@@ -47,6 +48,7 @@ class ReplayResult:
             "frames": self.rows,
             "frames_used": self.frames_used,
             "frames_skipped": len(self.skipped),
+            "frames_mapped": self.frames_mapped,
             "mapped_pct": None if scores is None else round(scores.mapped_pct, 2),
             "fidelity_pct": None if scores is None else round(scores.fidelity_pct, 2),
             "rocks_located": len(rocks),
@@ -91,6 +93,7 @@ def replay(recording: Recording, config: Config, ground_truth: np.ndarray | None
         perception = perceiver.perceive(image, pose)
         worldmap.add(perception)
         result.frames_used += 1
+        result.frames_mapped += perception.mapped
         if video is not None:
             video.write(cv2.cvtColor(mosaic(image, perceiver.warp(image, pose), perception.vision_image,
                                             worldmap, ground_truth, pose), cv2.COLOR_RGB2BGR))

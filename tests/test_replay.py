@@ -26,6 +26,7 @@ def test_replay_of_the_udacity_dataset_beats_the_reference(dataset_dir, ground_t
                  "--no-video"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["frames"] == metrics["frames_used"] == 283 and metrics["frames_skipped"] == 0
+    assert 270 <= metrics["frames_mapped"] < 283  # a few frames roll more than max_tilt (3 deg)
     assert metrics["fidelity_pct"] >= 95.0
     assert metrics["mapped_pct"] >= 19.0
     assert metrics["rocks_located"] == 1  # the one sample the recording passes, near spawn point (102.95, 96.36)
