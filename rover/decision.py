@@ -19,6 +19,7 @@ drives the real simulator. The clock is the mission clock passed in as ``now``.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from enum import Enum
@@ -33,6 +34,8 @@ from rover.protocol import Command, Telemetry
 
 if TYPE_CHECKING:
     from rover.state import RoverState
+
+log = logging.getLogger(__name__)
 
 MAX_STEER = 15.0  # [deg] the simulator clamps steering here
 ARM_REACH = 0.84  # [m] near_sample's capsule centre ahead of the rover origin (sim-facts section 3)
@@ -64,12 +67,16 @@ class NavigationMemory:
     phase_since: float = 0.0  # [s]
     resume: Mode = Mode.FORWARD  # mode to return to after a recovery or a pickup
     visited: np.ndarray | None = None  # bool [y, x] cells the rover has driven over
-    known_cells: int = 0
-    gain_anchor: int = 0  # known-cell count at the last burst of new ground
+    first_visit: np.ndarray | None = None  # [s] float32 [y, x] when each cell was first driven over
+    old_ground_since: float | None = None  # [s] since when the rover drives over ground it crossed long ago
+    known_cells: int = 0  # cells with navigable evidence
+    gain_anchor: int = 0  # known_cells at the last burst of new ground
     last_gain_time: float = 0.0  # [s]
     next_frontier_search: float = 0.0  # [s]
     progress_xy: tuple[float, float] | None = None  # where the blocked watchdog last saw progress
     progress_time: float = 0.0  # [s]
+    turn_yaw: float | None = None  # [deg] heading when turning in place last made progress
+    turn_time: float = 0.0  # [s]
     recovery_level: int = -1
     recovery_end: float = -math.inf  # [s]
     rock: tuple[float, float] | None = None  # [m] world position of the rock being approached
@@ -77,6 +84,8 @@ class NavigationMemory:
     rock_ignored: list[tuple[float, float, float]] = field(default_factory=list)  # x, y [m], until [s]
     collected: list[tuple[float, float]] = field(default_factory=list)  # [m] where pickups finished
     pickup_sent: float = -math.inf  # [s]
+    closed_since: float | None = None  # [s] when the way ahead last closed while driving forward
+    turn_side: float = 0.0  # +1 left / -1 right: the current stop's turn-in-place direction
     path: np.ndarray | None = None  # (N, 2) [m] cell centres
     path_index: int = 0
     goal: tuple[int, int] | None = None  # cell
@@ -205,11 +214,18 @@ def heading_error(position: tuple[float, float], yaw: float, point) -> float:
     return (bearing - yaw + 180.0) % 360.0 - 180.0
 
 
-def own_map(worldmap: WorldMap) -> tuple[np.ndarray, np.ndarray]:
-    """(navigable, known) boolean grids of the rover's own map, as the metrics count navigable."""
+def own_map(worldmap: WorldMap, passable_share: float = 0.5,
+            min_evidence: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(passable, known) boolean grids of the rover's own map.
+
+    Passable: at least ``passable_share`` of the cell's evidence is navigable (0.5 is the
+    metrics' "navigable >= obstacle"; lower admits narrow canyons seen only from afar, whose
+    cells are part wall). Known: more than ``min_evidence`` frames' worth of evidence.
+    """
     evidence = worldmap.evidence
     nav, obs = evidence[..., 2], evidence[..., 0]
-    return (nav > 0) & (nav >= obs), (nav > 0) | (obs > 0)
+    total = nav + obs
+    return (nav > 0) & (nav >= passable_share * total), total > min_evidence
 
 
 # ---------------------------------------------------------------- the state machine
@@ -236,16 +252,22 @@ def decide(state: "RoverState", telemetry: Telemetry, perception: Perception, co
 
 
 def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
-    """Mark the rover's cell visited and note when the map last grew."""
+    """Mark the rover's cell visited and note when the map last found new ground."""
     size = s.worldmap.size
     if memory.visited is None or memory.visited.shape != (size, size):
         memory.visited = np.zeros((size, size), bool)
+        memory.first_visit = np.full((size, size), np.inf, np.float32)
         memory.last_gain_time = s.now
     x, y = int(s.telemetry.x), int(s.telemetry.y)
     if 0 <= x < size and 0 <= y < size:
-        memory.visited[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] = True
-    evidence = s.worldmap.evidence
-    memory.known_cells = int(np.count_nonzero(evidence[..., 0] + evidence[..., 2]))
+        if s.now - memory.first_visit[y, x] < s.config.revisit_age:
+            memory.old_ground_since = None
+        elif memory.old_ground_since is None:
+            memory.old_ground_since = s.now
+        block = (slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2))
+        memory.visited[block] = True
+        np.minimum(memory.first_visit[block], np.float32(s.now), out=memory.first_visit[block])
+    memory.known_cells = int(np.count_nonzero(s.worldmap.evidence[..., 2]))  # far walls are not new ground
     if memory.known_cells >= memory.gain_anchor + s.config.min_new_cells:
         memory.gain_anchor = memory.known_cells
         memory.last_gain_time = s.now
@@ -301,8 +323,10 @@ def _watch_progress(memory: NavigationMemory, s: Situation, command: Command) ->
     """Blocked = throttle requested while moving less than blocked_distance for blocked_time.
 
     The seed's rule (speed < 0.05 m/s for 10 s) generalised to progress over the ground, so
-    sliding along a wall at a crawl counts too.
+    sliding along a wall at a crawl counts too. A turn in place that makes no headway (a
+    corner against a wall stops the spin) is blocked as well.
     """
+    _watch_turning(memory, s, command)
     here = s.position
     if command.throttle <= 0 or memory.progress_xy is None or memory.mode not in DRIVING or \
             math.hypot(here[0] - memory.progress_xy[0], here[1] - memory.progress_xy[1]) >= s.config.blocked_distance:
@@ -314,19 +338,49 @@ def _watch_progress(memory: NavigationMemory, s: Situation, command: Command) ->
         memory.progress_xy = None
 
 
+def _watch_turning(memory: NavigationMemory, s: Situation, command: Command) -> None:
+    spinning = command.throttle == 0 and command.brake == 0 and abs(command.steer) >= MAX_STEER
+    yaw = s.telemetry.yaw
+    if not spinning or memory.turn_yaw is None or abs((yaw - memory.turn_yaw + 180.0) % 360.0 - 180.0) >= 10.0:
+        memory.turn_yaw, memory.turn_time = (yaw if spinning else None), s.now
+        return
+    if s.now - memory.turn_time > s.config.turn_stall_time:
+        memory.recovery_level = (memory.recovery_level + 1) % len(s.config.recovery_reverse)
+        if memory.mode is not Mode.BLOCKED:
+            _leave_for(memory, Mode.BLOCKED, s.now, "reverse")
+        else:
+            memory.set_phase("reverse", s.now)
+        memory.turn_yaw = None
+        memory.progress_xy = None
+
+
 def _forward(memory: NavigationMemory, s: Situation) -> Command:
     """Crawl: steer at the leftmost region; stop when the way closes; seek a frontier when nothing new shows."""
-    if not s.open_ahead:
+    if s.open_ahead:
+        memory.closed_since = None
+    elif memory.closed_since is None:
+        memory.closed_since = s.now
+    if memory.closed_since is not None and (s.now - memory.closed_since >= s.config.stop_delay
+                                            or s.clearance < s.config.stop_distance):
         memory.enter(Mode.STOP, s.now, "braking")
+        memory.closed_since = None
         return _stop(memory, s)
-    if s.now - memory.last_gain_time > s.config.stagnation_time and s.now >= memory.next_frontier_search:
+    if s.now >= s.config.return_by and _plan_home(memory, s):
+        return _travel(memory, s)
+    if _stagnating(memory, s) and s.now >= memory.next_frontier_search:
         command = _seek_frontier(memory, s)
         if command is not None:
             return command
-    if s.now >= s.config.return_by and _plan_home(memory, s):
-        return _travel(memory, s)
     steer = get_steer_angle(s.regions)
     return drive(s.config, s.telemetry.speed, steer, target_speed(s.config, s.clearance, steer))
+
+
+def _stagnating(memory: NavigationMemory, s: Situation) -> bool:
+    """No new ground for a while, or driving over ground crossed long ago for a while."""
+    cfg = s.config
+    if s.now - memory.last_gain_time > cfg.stagnation_time:
+        return True
+    return memory.old_ground_since is not None and s.now - memory.old_ground_since > cfg.stagnation_time
 
 
 def _stop(memory: NavigationMemory, s: Situation) -> Command:
@@ -349,7 +403,15 @@ def _stop(memory: NavigationMemory, s: Situation) -> Command:
         memory.resume = Mode.FORWARD
         memory.enter(Mode.BLOCKED, s.now, "reverse")
         return _blocked(memory, s)
-    return turn_in_place(cfg.stop_turn_steer)
+    return turn_in_place(_stop_turn_side(memory, s))
+
+
+def _stop_turn_side(memory: NavigationMemory, s: Situation) -> float:
+    """Turn toward the leftmost region when one shows (a branch), else the configured side; keep the side."""
+    if memory.phase_since == s.now or memory.turn_side == 0.0:
+        memory.turn_side = math.copysign(1.0, get_steer_angle(s.regions)) if s.regions else \
+            math.copysign(1.0, s.config.stop_turn_steer)
+    return memory.turn_side
 
 
 def _blocked(memory: NavigationMemory, s: Situation) -> Command:
@@ -436,6 +498,8 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
             return _give_up_goal(memory, s)
     if memory.mode is Mode.GOTO and s.now - memory.goal_since > cfg.goal_timeout:
         return _give_up_goal(memory, s)
+    if memory.mode is Mode.GOTO and s.now >= cfg.return_by and _plan_home(memory, s):
+        return _travel(memory, s)
     point, memory.path_index = planning.pursuit_point(memory.path, s.position, cfg.lookahead, memory.path_index)
     error = heading_error(s.position, s.telemetry.yaw, point)
     if memory.phase == "turning" or abs(error) > cfg.path_turn_angle:
@@ -458,6 +522,7 @@ def _arrive(memory: NavigationMemory, s: Situation) -> Command:
     memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
     memory.enter(Mode.FORWARD, s.now)
     memory.last_gain_time = s.now
+    memory.old_ground_since = None
     return _forward(memory, s)
 
 
@@ -468,6 +533,7 @@ def _give_up_goal(memory: NavigationMemory, s: Situation) -> Command:
     memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
     memory.enter(Mode.FORWARD, s.now)
     memory.last_gain_time = s.now
+    memory.old_ground_since = None
     return _forward(memory, s)
 
 
@@ -489,7 +555,7 @@ def _done(memory: NavigationMemory, s: Situation) -> Command:
 
 def _planning_grids(memory: NavigationMemory, s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(navigable, known, cost) on the own map; where the rover has driven counts as passable."""
-    navigable, known = own_map(s.worldmap)
+    navigable, known = own_map(s.worldmap, s.config.passable_share, s.config.min_evidence)
     passable = navigable | memory.visited
     cost = planning.traversal_cost(planning.clearance_map(passable), s.config.wall_margin, s.config.wall_weight)
     return navigable, known | memory.visited, cost
@@ -499,14 +565,30 @@ def _rover_cell(s: Situation) -> tuple[int, int]:
     return int(s.telemetry.x), int(s.telemetry.y)
 
 
+def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.ndarray, known: np.ndarray,
+                       cost: np.ndarray, min_cells: int) -> np.ndarray:
+    """Reachable-looking ground still to explore: classic frontier cells (passable next to unknown)
+    and passable ground the rover has not yet been within explore_radius of.
+
+    The second kind matters because walls hide what lies around a bend, and their projection
+    paints that hidden ground as (weak) obstacle, so a canyon's continuation rarely shows up
+    as unknown on the map.
+    """
+    cfg = s.config
+    unexplored = navigable & (planning.distance_to(memory.visited) > cfg.explore_radius)
+    goals = planning.frontier_mask(navigable, known, 1) | unexplored
+    goals = planning.drop_small_clusters(goals, min_cells) & np.isfinite(cost)
+    return goals & ~planning.disk_mask(goals.shape, memory.finished_goals, cfg.explored_radius)
+
+
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     """Plan to the nearest reachable frontier; with none left and no samples, plan home."""
     cfg = s.config
     navigable, known, cost = _planning_grids(memory, s)
-    frontier = planning.frontier_mask(navigable, known, cfg.frontier_min_cells) & np.isfinite(cost)
-    skip = memory.finished_goals + [s.position]
-    frontier &= ~planning.disk_mask(frontier.shape, skip, cfg.explored_radius)
+    frontier = _exploration_goals(memory, s, navigable, known, cost, cfg.frontier_min_cells)
     cells = planning.shortest_path(cost, _rover_cell(s), frontier) if frontier.any() else None
+    log.debug("t=%.1f frontier search at (%.1f, %.1f): %d frontier cells, %s", s.now, *s.position,
+              np.count_nonzero(frontier), f"goal {cells[-1]}, {len(cells)} cells away" if cells else "none reachable")
     if cells is not None:
         _set_path(memory, s, Mode.GOTO, cells)
         return _travel(memory, s)
@@ -514,6 +596,7 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
         return _travel(memory, s)
     memory.next_frontier_search = s.now + cfg.frontier_retry
     memory.last_gain_time = s.now
+    memory.old_ground_since = None
     return None
 
 
@@ -544,7 +627,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     navigable, known, cost = _planning_grids(memory, s)
     goal = memory.goal
     if memory.mode is Mode.GOTO:
-        frontier = planning.frontier_mask(navigable, known, 1)
+        frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
         near = planning.disk_mask(frontier.shape, [(goal[0] + 0.5, goal[1] + 0.5)], 1.5)
         if not (frontier & near).any():
             return False

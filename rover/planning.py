@@ -47,13 +47,24 @@ def frontier_mask(navigable: np.ndarray, known: np.ndarray, min_cells: int = 1) 
     """
     unknown = (~known).astype(np.uint8)
     touches = cv2.dilate(unknown, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-    frontier = (navigable & known & touches).astype(np.uint8)
-    if min_cells <= 1 or not frontier.any():
-        return frontier.astype(bool)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(frontier, connectivity=8)
+    return drop_small_clusters(navigable & known & touches, min_cells)
+
+
+def drop_small_clusters(mask: np.ndarray, min_cells: int) -> np.ndarray:
+    """``mask`` without its 8-connected clusters of fewer than ``min_cells`` cells."""
+    if min_cells <= 1 or not mask.any():
+        return mask.astype(bool)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     big = np.zeros(count, bool)
     big[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_cells
     return big[labels]
+
+
+def distance_to(mask: np.ndarray) -> np.ndarray:
+    """[m] Euclidean distance from every cell to the nearest cell of ``mask`` (large when it is empty)."""
+    if not mask.any():
+        return np.full(mask.shape, np.float32(1e6))
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
 def disk_mask(shape: tuple[int, int], points: list[tuple[float, float]], radius: float) -> np.ndarray:

@@ -140,17 +140,27 @@ def perception(polar, rock: tuple[float, float] | None = None) -> Perception:
 
 
 class Rig:
-    """Feeds frames to decide() on a fresh state with a manual clock."""
+    """Feeds frames to decide() on a fresh state with a manual clock.
+
+    The heading follows the simulator's turn in place (45 deg/s at full steer, throttle and
+    brake 0) unless a frame sets ``yaw``; position and speed are whatever each frame says.
+    """
 
     def __init__(self, config: DecisionConfig = CONFIG):
         self.state = RoverState.fresh()
         self.state.start = (100.0, 100.0)
         self.config = config
         self.now = 0.0
+        self.yaw = 0.0
+        self.last = None
 
     def step(self, polar=OPEN_FIELD, dt: float = 0.1, rock=None, **fields):
         self.now += dt
-        return decide(self.state, telemetry(**fields), perception(polar, rock), self.config, self.now)
+        if self.last is not None and self.last.throttle == 0 and self.last.brake == 0 and self.last.steer:
+            self.yaw = (self.yaw + 45.0 * self.last.steer / 15.0 * dt) % 360.0
+        fields.setdefault("yaw", self.yaw)
+        self.last = decide(self.state, telemetry(**fields), perception(polar, rock), self.config, self.now)
+        return self.last
 
     @property
     def mode(self) -> Mode:
@@ -167,7 +177,11 @@ def test_forward_drives_with_throttle_in_the_open():
 def test_forward_to_stop_brakes_then_turns_in_place_then_drives_on_when_open():
     rig = Rig()
     rig.step()
-    braking = rig.step(DEAD_END, speed=2.0)
+    glimpse = rig.step(DEAD_END, speed=2.0, dt=0.04)  # one closed frame is not enough to stop
+    assert rig.mode is Mode.FORWARD and glimpse.brake > 0  # but it slows down
+    rig.step(OPEN_FIELD, speed=2.0, dt=0.04)
+    rig.step(DEAD_END, speed=2.0, dt=0.04)
+    braking = rig.step(DEAD_END, speed=2.0, dt=CONFIG.stop_delay)
     assert rig.mode is Mode.STOP
     assert braking.brake > 0 and braking.throttle == 0
     turning = rig.step(DEAD_END, speed=0.0)
@@ -177,6 +191,23 @@ def test_forward_to_stop_brakes_then_turns_in_place_then_drives_on_when_open():
     assert rig.mode is Mode.FORWARD and driving.throttle > 0
 
 
+def test_a_wall_right_ahead_stops_at_once():
+    rig = Rig()
+    rig.step()
+    rig.step(ground(lambda f, l: f < 1.0), speed=1.0, dt=0.04)
+    assert rig.mode is Mode.STOP
+
+
+def test_stop_turns_toward_a_branch_on_the_left():
+    rig = Rig()
+    rig.step()
+    left_only = ground(lambda f, l: (f < 1.5) | ((l > 0.5) & (f < 4.0)))
+    rig.step(left_only, speed=0.0, dt=1.0)
+    rig.step(left_only, speed=0.0, dt=1.0)
+    turning = rig.step(left_only, speed=0.0)
+    assert rig.mode is Mode.STOP and turning.steer == 15.0 and turning.throttle == turning.brake == 0
+
+
 def test_stop_needs_a_wider_way_than_forward_to_drive_on():
     narrow = ground(lambda f, l: (f < 1.5) | (np.abs(l) < 0.6))  # open for a beam, not for the go beam
     is_open, _ = beams(narrow)
@@ -184,8 +215,12 @@ def test_stop_needs_a_wider_way_than_forward_to_drive_on():
     assert is_open and not wide_open
     rig = Rig()
     rig.step(DEAD_END, speed=0.0)
+    rig.step(DEAD_END, speed=0.0, dt=1.0)
+    assert rig.mode is Mode.STOP
     rig.step(narrow, speed=0.0)
     assert rig.mode is Mode.STOP
+    rig.step(OPEN_FIELD, speed=0.0)
+    assert rig.mode is Mode.FORWARD
 
 
 def _run_until_blocked(rig: Rig, x: float = 100.0) -> float:
@@ -253,13 +288,24 @@ def test_recovery_level_resets_after_the_window():
     assert side[0] == side[1]
 
 
+def test_a_turn_in_place_that_makes_no_headway_is_blocked():
+    rig = Rig()
+    rig.step(DEAD_END, speed=0.0)
+    while rig.mode is Mode.STOP or rig.now < 1.0:
+        rig.step(DEAD_END, speed=0.0, yaw=30.0)  # pinned against a wall: the spin does not turn it
+        assert rig.now < CONFIG.stop_delay + CONFIG.turn_stall_time + 1.0
+    assert rig.mode is Mode.BLOCKED
+    assert rig.step(DEAD_END, speed=0.0, yaw=30.0).throttle < 0  # backs off first
+
+
 def test_turning_in_place_without_finding_a_way_escalates_to_blocked():
     rig = Rig()
     rig.step(DEAD_END, speed=0.0)
-    while rig.mode is Mode.STOP:
+    while rig.mode in (Mode.FORWARD, Mode.STOP):
         rig.step(DEAD_END, speed=0.0)
-        assert rig.now < CONFIG.stop_turn_timeout + 1.0
+        assert rig.now < CONFIG.stop_turn_timeout + CONFIG.stop_delay + 1.0
     assert rig.mode is Mode.BLOCKED
+    assert rig.now > CONFIG.stop_turn_timeout
 
 
 # ---------------------------------------------------------------- samples
@@ -344,29 +390,40 @@ def _paint(state: RoverState, navigable: np.ndarray) -> None:
     evidence[..., 0][~navigable] = 5.0
 
 
-def test_stagnation_sends_the_rover_to_the_nearest_frontier():
-    rig = Rig()
+def _drove(rig: Rig, xs, y: float = 100.0) -> None:
+    """Record a track the rover drove earlier (visited cells), as decide() itself marks them."""
+    rig.step(x=xs[0], y=y)
+    for x in xs:
+        rig.state.navigation.visited[int(y) - 1:int(y) + 2, int(x) - 1:int(x) + 2] = True
+
+
+def corridor(rig: Rig) -> None:
     navigable = np.zeros((200, 200), bool)
-    navigable[95:106, 90:131] = True  # a corridor from x=90 to x=130
+    navigable[95:106, 90:131] = True  # 11 m wide, from x = 90 to x = 130
     _paint(rig.state, navigable)
-    rig.state.worldmap.evidence[95:106, 125:131] = 0  # its east end is still unknown
+
+
+def test_stagnation_sends_the_rover_to_the_nearest_unexplored_ground():
+    rig = Rig()
+    corridor(rig)
+    _drove(rig, range(90, 112))
+    rig.state.worldmap.evidence[95:106, 126:131] = 0  # the east end is still unknown
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
         rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.0 + 0.5 * (i % 2))  # going to and fro, finding nothing
     assert rig.mode is Mode.GOTO
     goal = rig.state.navigation.goal
-    assert 122 <= goal[0] <= 125 and 95 <= goal[1] <= 105
+    assert 111 + CONFIG.explore_radius <= goal[0] <= 125 and 95 <= goal[1] <= 105
+    path = rig.state.navigation.path
+    assert path[0][0] == pytest.approx(100.5, abs=1.0) and path[-1][0] == pytest.approx(goal[0] + 0.5)
 
 
 def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_at_the_start():
     rig = Rig()
-    navigable = np.zeros((200, 200), bool)
-    navigable[95:106, 90:131] = True
-    _paint(rig.state, navigable)
-    x = 100.0
-    rig.step(speed=1.0, x=x, sample_count=0)  # start at (100, 100) is visited
-    x = 120.0
+    corridor(rig)
+    rig.step(speed=1.0, x=100.0, sample_count=0)  # the start (100, 100)
+    _drove(rig, range(90, 131))
     for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        command = rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=x, sample_count=0)
+        command = rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0, sample_count=0)
     assert rig.mode is Mode.HOME
     assert command.throttle > 0 or command.brake > 0 or abs(command.steer) == 15.0
     path = rig.state.navigation.path
@@ -379,19 +436,16 @@ def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_a
 
 def test_no_home_while_samples_remain():
     rig = Rig()
-    navigable = np.zeros((200, 200), bool)
-    navigable[95:106, 90:131] = True
-    _paint(rig.state, navigable)
-    for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0, sample_count=2)
-    assert rig.mode is Mode.FORWARD
+    corridor(rig)
+    _drove(rig, range(90, 131))
+    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+        assert rig.mode is Mode.FORWARD
 
 
 def test_return_by_sends_the_rover_home_whatever_is_left():
-    rig = Rig(dataclasses.replace(CONFIG, return_by=5.0))
-    navigable = np.zeros((200, 200), bool)
-    navigable[95:106, 90:131] = True
-    _paint(rig.state, navigable)
+    rig = Rig(dataclasses.replace(CONFIG, return_by=5.0, stagnation_time=100.0))
+    corridor(rig)
     rig.step(speed=1.0, x=100.0)
     x = 110.0
     while rig.now < 4.9:
