@@ -68,6 +68,26 @@ def reference_map(images, frames) -> np.ndarray:
     return image
 
 
+def image_space_navigable(perceiver: Perceiver):
+    """The lookup-table alternative to warping: threshold, then project each navigable pixel with the
+    frame's homography and take its distance and angle (what the decision step needs)."""
+    rows, cols = np.mgrid[0:160, 0:320]
+    u, v = cols.ravel().astype(np.float32), rows.ravel().astype(np.float32)
+
+    def run(image, pose):
+        to_ground, _, first_row = perceiver.homographies(pose)
+        terrain = cv2.inRange(image, *perceiver._terrain).ravel()
+        idx = np.flatnonzero(terrain[first_row * 320:]) + first_row * 320
+        pu, pv = u.take(idx), v.take(idx)
+        h = to_ground
+        w = h[2, 0] * pu + h[2, 1] * pv + h[2, 2]
+        forward = (h[0, 0] * pu + h[0, 1] * pv + h[0, 2]) / w
+        left = (h[1, 0] * pu + h[1, 1] * pv + h[1, 2]) / w
+        return np.hypot(forward, left), np.arctan2(left, forward)
+
+    return run
+
+
 def score(config: Config, images, frames, truth, world_class=WorldMap) -> tuple[float, float]:
     perceiver = Perceiver(config.perception, config.mapping)
     world = world_class(config.mapping.world_size, config.mapping)
@@ -118,14 +138,23 @@ def main() -> int:
 
     perceiver = Perceiver(shipped.perception, shipped.mapping)
     poses = [Pose(f.x, f.y, f.yaw, f.pitch, f.roll) for f in frames]
-    times = []
-    for _ in range(5):
-        for image, pose in zip(images, poses):
-            start = time.perf_counter()
-            perceiver.perceive(image, pose)
-            times.append(time.perf_counter() - start)
-    print(f"perception alone: median {statistics.median(times) * 1e3:.3f} ms, "
-          f"p90 {np.percentile(times, 90) * 1e3:.3f} ms over {len(times)} frames (target <= 1 ms median)")
+
+    def uncached(image, pose):
+        perceiver._cache.clear()
+        return perceiver.perceive(image, pose)
+
+    for name, function in (("perception alone (shipped)", perceiver.perceive),
+                           ("perception without the homography cache", uncached),
+                           ("alternative: project each navigable image pixel (navigable only)",
+                            image_space_navigable(perceiver))):
+        times = []
+        for _ in range(5):
+            for image, pose in zip(images, poses):
+                start = time.perf_counter()
+                function(image, pose)
+                times.append(time.perf_counter() - start)
+        print(f"{name}: median {statistics.median(times) * 1e3:.3f} ms, "
+              f"p90 {np.percentile(times, 90) * 1e3:.3f} ms over {len(times)} frames")
     rates = []
     for _ in range(3):
         start = time.perf_counter()

@@ -12,6 +12,8 @@ import argparse
 import json
 import logging
 import sys
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -77,17 +79,36 @@ def read_frame(path: Path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def _load(frame) -> tuple[np.ndarray | None, str]:
+    try:
+        return read_frame(frame.image_path), ""
+    except ValueError as exc:
+        return None, str(exc)
+
+
+def prefetch_frames(frames, depth: int = 8):
+    """(image or None, reason) per frame, in order, read and decoded ``depth`` frames ahead in a
+    worker thread (JPEG decoding releases the GIL, so it overlaps with perception)."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = deque()
+        for frame in frames:
+            pending.append(pool.submit(_load, frame))
+            if len(pending) > depth:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
 def replay(recording: Recording, config: Config, ground_truth: np.ndarray | None = None,
            video: cv2.VideoWriter | None = None, progress: bool = True) -> ReplayResult:
     """Perceive every usable frame of ``recording`` with its logged pose into a fresh world map."""
     perceiver = Perceiver(config.perception, config.mapping)
     worldmap = WorldMap(config.mapping.world_size, config.mapping)
     result = ReplayResult(worldmap=worldmap, rows=recording.rows, frames_used=0, skipped=list(recording.skipped))
-    for frame in tqdm(recording.frames, desc="replay", unit="frame", disable=not progress, file=sys.stderr):
-        try:
-            image = read_frame(frame.image_path)
-        except ValueError as exc:
-            result.skipped.append(SkippedRow(frame.row, str(exc)))
+    frames = tqdm(recording.frames, desc="replay", unit="frame", disable=not progress, file=sys.stderr)
+    for frame, (image, problem) in zip(frames, prefetch_frames(recording.frames)):
+        if image is None:
+            result.skipped.append(SkippedRow(frame.row, problem))
             continue
         pose = Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)
         perception = perceiver.perceive(image, pose)
