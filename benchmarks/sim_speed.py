@@ -16,6 +16,7 @@ import os
 import tempfile
 import time
 
+import cv2
 import numpy as np
 
 from rover.camera import camera_pose
@@ -24,13 +25,15 @@ from rover.simulator import RoverSim
 from rover.world import generate_world
 
 
-def time_calls(function, count: int) -> np.ndarray:
+def time_calls(function, count: int) -> tuple[np.ndarray, float]:
+    """Wall milliseconds per call, and mean CPU milliseconds of this process per call."""
     times = np.empty(count)
+    cpu_start = time.process_time()
     for i in range(count):
         start = time.perf_counter()
         function(i)
         times[i] = time.perf_counter() - start
-    return times * 1000.0
+    return times * 1000.0, (time.process_time() - cpu_start) * 1000.0 / count
 
 
 def main() -> None:
@@ -39,17 +42,20 @@ def main() -> None:
     parser.add_argument("--world-seed", type=int, default=0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    cv2.setNumThreads(1)  # as rover mission and rover sim run it
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     world = generate_world(args.world_seed)
     sim = RoverSim(world)
     sim.reset(seed=args.seed)
     pose = camera_pose(sim.body, sim.params)
     samples = np.array([(s.x, s.z, s.size) for s in sim.samples])
-    render = time_calls(lambda i: sim.renderer.render(pose, samples), 500)
-    print(f"render: median {np.median(render):.2f} ms, p90 {np.percentile(render, 90):.2f} ms per frame")
+    render, render_cpu = time_calls(lambda i: sim.renderer.render(pose, samples), 500)
+    print(f"render: median {np.median(render):.2f} ms, p90 {np.percentile(render, 90):.2f} ms wall, "
+          f"{render_cpu:.2f} ms CPU per frame")
     command = {"throttle": "0.5", "brake": "0", "steering_angle": "5", "inset_image1": "", "inset_image2": ""}
-    step = time_calls(lambda i: sim.step("data", command), 500)
-    print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step):.2f} ms")
+    step, step_cpu = time_calls(lambda i: sim.step("data", command), 500)
+    print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step):.2f} ms wall, "
+          f"{step_cpu:.2f} ms CPU")
     for in_process in (True, False):
         with tempfile.TemporaryDirectory() as out:
             report = run_mission(MissionOptions(seed=args.seed, world_seed=args.world_seed,

@@ -93,24 +93,30 @@ class Renderer:
         self.lateral = ((self.level_cx - columns) / m.focal).astype(np.float32)  # left per metre ahead
         self.columns = np.broadcast_to(np.arange(self.level_width), (len(self.depths), self.level_width))
         self.sample_index = np.broadcast_to(np.arange(len(self.depths))[:, None], self.columns.shape)
-        rows = np.arange(self.level_height, dtype=np.float32)
-        t = np.clip(rows / self.level_cy, 0, 1)[:, None]
+        count, height = len(self.depths), self.level_height
+        # Gather table: one row per depth sample (filled per frame), then one sky row per image row,
+        # stored bottom-up so that the running minimum down the rows keeps each row's own sky.
+        self.colours = np.zeros((count + height, self.level_width, 4), np.uint8)  # RGBA: 4 channels remap faster
+        t = np.clip(np.arange(height, dtype=np.float32) / self.level_cy, 0, 1)[::-1, None]
         sky = np.asarray(SKY_TOP, np.float32) * (1 - t) + np.asarray(SKY_HORIZON, np.float32) * t
-        self.sky = np.broadcast_to(sky[:, None, :], (self.level_height, self.level_width, 3)).astype(np.uint8)
-        self.albedo = np.ascontiguousarray(world.albedo)
+        self.colours[count:, :, :3] = sky[:, None, :].astype(np.uint8)
+        self.first_template = np.empty((height + 1, self.level_width), np.int16)
+        self.first_template[:height] = (count + height - 1 - np.arange(height))[:, None]
+        self.first_template[height] = count
+        self.albedo = np.ascontiguousarray(np.dstack([world.albedo, np.zeros(world.albedo.shape[:2], np.uint8)]))
         self.heights = np.ascontiguousarray(world.heights, np.float32)
+        self.inverse_intrinsics = np.linalg.inv(m.intrinsics)
         self.level_intrinsics = np.array([[m.focal, 0, self.level_cx], [0, m.focal, self.level_cy], [0, 0, 1]])
         self.depth_grid = np.ascontiguousarray(np.broadcast_to(self.depths[:, None], self.columns.shape))
         self.depth_lateral = (self.depth_grid * self.lateral).astype(np.float32)
         self.row_scale = (m.focal / self.depth_grid).astype(np.float32)
-        self.colours = np.zeros((len(self.depths) + 1, self.level_width, 3), np.uint8)
         self.column_map = np.ascontiguousarray(
             np.broadcast_to(columns, (self.level_height, self.level_width)), np.float32)
         self.starts = np.ones(self.columns.shape, bool)
-        self.depths_or_sky = np.append(self.depths, np.float32(np.inf))
+        self.depths_or_sky = np.append(self.depths, np.full(height, np.inf, np.float32))
 
     def _march(self, pose: CameraPose) -> tuple[np.ndarray, np.ndarray]:
-        """Level view: (image RGB uint8, per-pixel index into ``self.depths``; len(depths) = sky)."""
+        """Level view: (image RGBA uint8, per-pixel index into ``self.depths_or_sky``; >= len(depths) is sky)."""
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
         inv_res = 1.0 / self.world.resolution
@@ -127,12 +133,10 @@ class Renderer:
         first_row = np.minimum.accumulate(first_row, axis=0)
         starts = self.starts
         np.less(first_row[1:], first_row[:-1], out=starts[1:])
-        first = np.full((self.level_height + 1, self.level_width), count, np.int16)
+        first = self.first_template.copy()
         first[first_row[starts], self.columns[starts]] = self.sample_index[starts]
         index = np.minimum.accumulate(first[:-1], axis=0)
         image = cv2.remap(self.colours, self.column_map, index.astype(np.float32), cv2.INTER_NEAREST)
-        sky = index == count
-        image[sky] = self.sky[sky]
         return image, index
 
     def _draw_samples(self, image: np.ndarray, index: np.ndarray, pose: CameraPose,
@@ -143,14 +147,14 @@ class Renderer:
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
         f = self.model.focal
-        for x, z, size in samples:
+        grounds = self.world.height_at(samples[:, 0], samples[:, 1])
+        for (x, z, size), ground in zip(samples, grounds):
             dx, dz = x - pose.x, z - pose.z
             ahead = dx * c + dz * s
             if ahead < 0.15 or ahead > 40:
                 continue
             left = -dx * s + dz * c
             radius = size / 2
-            ground = float(self.world.height_at(x, z))
             u = self.level_cx - f * left / ahead
             v = self.level_cy - f * (ground + 0.8 * radius - pose.height) / ahead
             rx, ry = f * radius / ahead, 0.8 * f * radius / ahead
@@ -166,7 +170,7 @@ class Renderer:
             shade = np.clip(1.05 - 0.35 * (yy - v) / max(ry, 0.5), 0.6, 1.1)[..., None]
             patch = image[y0:y1, x0:x1]
             lit = np.clip(np.asarray(SAMPLE_COLOUR, np.float32) * shade, 0, 255).astype(np.uint8)
-            patch[inside] = lit[inside]
+            patch[..., :3][inside] = lit[inside]
 
     def render(self, pose: CameraPose, samples: np.ndarray | None = None) -> np.ndarray:
         """The (160, 320, 3) RGB uint8 frame for a camera pose; ``samples`` rows are (x, z, size)."""
@@ -175,11 +179,13 @@ class Renderer:
             self._draw_samples(image, index, pose, samples)
         m = self.model
         if pose.pitch == 0.0 and pose.roll == 0.0:
-            return np.ascontiguousarray(image[m.margin:m.margin + m.height, m.margin:m.margin + m.width])
-        rotation = _TO_OPENCV @ body_rotation(pose.pitch, pose.roll) @ _TO_OPENCV.T
-        homography = self.level_intrinsics @ rotation @ np.linalg.inv(m.intrinsics)
-        return cv2.warpPerspective(image, homography, (m.width, m.height),
-                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+            view = image[m.margin:m.margin + m.height, m.margin:m.margin + m.width]
+        else:
+            rotation = _TO_OPENCV @ body_rotation(pose.pitch, pose.roll) @ _TO_OPENCV.T
+            homography = self.level_intrinsics @ rotation @ self.inverse_intrinsics
+            view = cv2.warpPerspective(image, homography, (m.width, m.height),
+                                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.cvtColor(view, cv2.COLOR_RGBA2RGB)
 
 
 def camera_pose(body, params) -> CameraPose:
@@ -188,4 +194,5 @@ def camera_pose(body, params) -> CameraPose:
     yaw = math.radians(body.yaw)
     c, s = math.cos(yaw), math.sin(yaw)
     return CameraPose(x=float(body.x + offset[0] * c - offset[1] * s),
-                      z=float(body.z + offset[0] * s + offset[1] * c), height=float(body.elevation + offset[2]), yaw=body.yaw, pitch=body.pitch, roll=body.roll)
+                      z=float(body.z + offset[0] * s + offset[1] * c), height=float(body.elevation + offset[2]),
+                      yaw=body.yaw, pitch=body.pitch, roll=body.roll)

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rover.config import ConfigError, load_config
+from rover.config import Config, ConfigError, config_to_toml, load_config
 from rover.simulator import RoverSim
 from rover.supporting_functions import map_metrics
 from rover.world import World, generate_world, unity_world
@@ -53,6 +53,7 @@ class MissionOptions:
     heights_path: str | None = None  # terrain_height_zx_513.npy
     spawns_path: str | None = None  # sample_spawn_points_xz.csv
     config_path: str | None = None  # controller TOML
+    config: Config | None = None  # or the controller configuration itself (wins over config_path)
     out_dir: str = "mission_out"
     video: bool = True
     max_time: float = 900.0  # [s] simulated
@@ -133,6 +134,9 @@ class DriveProcess:
                 time.sleep(0.05)
         raise RuntimeError(f"rover drive did not answer on port {self.port} within {timeout} s")
 
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
     def _get(self, path: str) -> bytes:
         with urllib.request.urlopen(f"http://127.0.0.1:{self.port}{path}", timeout=5.0) as response:
             return response.read()
@@ -159,10 +163,10 @@ class DriveProcess:
 class InProcessDrive:
     """The controller in this process: the same map()/status() as :class:`DriveProcess`."""
 
-    def __init__(self, config_path: str | None):
+    def __init__(self, config: Config):
         from rover.controller import Controller
 
-        self.controller = Controller(load_config(config_path))
+        self.controller = Controller(config)
 
     def map(self) -> np.ndarray:
         return self.controller.state.worldmap.image()
@@ -214,14 +218,17 @@ def run_mission(options: MissionOptions) -> dict:
     cv2.setNumThreads(1)  # lock-step with the controller: OpenCV's worker threads only contend for the cores
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    load_config(options.config_path)  # fail early, in this process, on a bad config
+    config = options.config if options.config is not None else load_config(options.config_path)
+    config_path = options.config_path
+    if options.config is not None and not options.in_process:
+        config_path = str(out / "config.toml")
+        Path(config_path).write_text(config_to_toml(config), encoding="utf-8")
     world = build_world(options)
     sim = RoverSim(world, culture=options.culture, frame_dt=options.frame_dt)
     telemetry, info = sim.reset(seed=options.seed)
     tracker = MissionTracker(start=world.start)
     video = _Video(out / "run.mp4", fps=1.0 / VIDEO_EVERY_S) if options.video else None
-    drive = InProcessDrive(options.config_path) if options.in_process else DriveProcess(
-        options.config_path, out / "drive.log")
+    drive = InProcessDrive(config) if options.in_process else DriveProcess(config_path, out / "drive.log")
     bar = tqdm(total=int(options.max_time), unit="sim s", disable=not options.progress, leave=False)
     progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False}
     wall_start = time.monotonic()
@@ -265,7 +272,11 @@ def run_mission(options: MissionOptions) -> dict:
             from rover.sim_client import SimClient
 
             drive.wait_ready()
-            SimClient(sim, port=drive.port).run(on_frame, wall_limit=options.wall_limit, connect_limit=30.0)
+            try:
+                SimClient(sim, port=drive.port).run(on_frame, wall_limit=options.wall_limit, connect_limit=30.0,
+                                                    peer_alive=drive.alive)
+            except ConnectionError as exc:
+                raise RuntimeError(f"{exc}; see {drive.log_file.name}") from None
         final_map = drive.map()
         status = drive.status()
     finally:
@@ -297,7 +308,7 @@ def run_mission(options: MissionOptions) -> dict:
         "controller_bad_telemetry": status.get("bad_telemetry"),
         "all_home": progress["done"],
         "frozen_by_pickup": progress["frozen"],
-        "options": asdict(options),
+        "options": {**asdict(options), "config": asdict(config)},
     }
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     cv2.imwrite(str(out / "map.png"), map_comparison(final_map, world.ground_truth)[..., ::-1])
@@ -331,7 +342,11 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, world_seed=args.world_seed, map_path=args.map_path, heights_path=args.heights_path,
         spawns_path=args.spawns_path, config_path=args.config, out_dir=args.out, video=not args.no_video,
         max_time=args.max_time, frame_dt=args.frame_dt, culture=args.culture, in_process=args.in_process)
-    report = run_mission(options)
+    try:
+        report = run_mission(options)
+    except RuntimeError as exc:
+        log.error("mission failed: %s", exc)
+        return 1
     summary = {k: v for k, v in report.items() if k != "options"}
     sys.stdout.write(json.dumps(summary, indent=2) + "\n")
     return 0

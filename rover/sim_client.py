@@ -52,13 +52,16 @@ class SimClient:
         self._wall_origin: float | None = None
 
     def run(self, on_frame: FrameHook = _ignore, wall_limit: float | None = None,
-            connect_limit: float | None = None) -> ClientStats:
+            connect_limit: float | None = None, peer_alive: Callable[[], bool] = lambda: True) -> ClientStats:
         """Connect (retrying like the simulator) and exchange messages until told to stop.
 
         :param on_frame: called after every simulated frame; returning True ends the run.
         :param wall_limit: stop after this many wall-clock seconds.
         :param connect_limit: give up (ConnectionError) if no connection succeeds within this many seconds.
+        :param peer_alive: checked whenever the line is quiet or down; False raises ConnectionError
+            (the simulator itself would wait forever, a mission should not).
         """
+        self._peer_alive = peer_alive
         started = time.monotonic()
         client = LegacyClient(self.host, self.port, timeout=max(self.receive_timeout, 1.0))
         while True:
@@ -66,6 +69,7 @@ class SimClient:
                 client.connect()
             except (OSError, LegacyProtocolError) as exc:
                 client.close()
+                self._check_peer()
                 now = time.monotonic()
                 if connect_limit is not None and self.stats.connections == 0 and now - started > connect_limit:
                     raise ConnectionError(f"no controller at {self.host}:{self.port}: {exc}") from None
@@ -79,6 +83,7 @@ class SimClient:
                 if self._exchange(client, on_frame, started, wall_limit):
                     return self.stats
             except (OSError, LegacyProtocolError, ConnectionError) as exc:
+                self._check_peer()
                 log.warning("connection lost (%s); reconnecting", exc)
             finally:
                 client.close()
@@ -95,12 +100,17 @@ class SimClient:
             try:
                 name, data = client.receive_event(self.receive_timeout)
             except TimeoutError:
+                self._check_peer()
                 continue
             self.stats.events_received += 1
             if name not in REPLY_EVENTS:
                 self.stats.ignored_events += 1
             if self._frame(client, name, data, on_frame):
                 return True
+
+    def _check_peer(self) -> None:
+        if not self._peer_alive():
+            raise ConnectionError(f"the controller at {self.host}:{self.port} has gone away")
 
     def _frame(self, client: LegacyClient, event: str, data: object, on_frame: FrameHook) -> bool:
         telemetry, _, _, _, info = self.sim.step(event, data)

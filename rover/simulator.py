@@ -20,9 +20,13 @@ seconds). So the same object serves the socket client and in-process loops::
 When the real simulator would send nothing, ``step`` returns ``None`` as the telemetry: for a
 command its handler would throw on (values not strings, "nan", bad base64 insets) it still
 advances the frame and counts the drop in ``info["dropped_commands"]``; an event it has no
-handler for changes nothing (``info["ignored_events"]``). ``terminated`` is True only when the rover is frozen for good by
-a pickup requested away from a sample (the simulator's null-objective bug). Time limits belong
-to the caller (see :mod:`rover.mission`).
+handler for changes nothing (``info["ignored_events"]``). ``terminated`` is True only when the
+rover is frozen for good by a pickup requested away from a sample (the simulator's
+null-objective bug). Time limits belong to the caller (see :mod:`rover.mission`).
+
+Choices where the real simulator's timing is not reproducible: the command received in an
+exchange is applied before the frame's physics, so the telemetry answering it echoes that
+command and shows the frame rendered after it (the real one usually echoes the previous one).
 """
 
 from __future__ import annotations

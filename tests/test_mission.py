@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import cv2
 import pytest
 
-from rover.config import ConfigError
+from rover.config import ConfigError, load_config
 from rover.dynamics import BodyState, Control
 from rover.mission import MissionOptions, MissionTracker, run_mission
 
@@ -71,3 +72,12 @@ def test_stuck_spans_count_time_with_throttle_and_no_progress():
         tracker.update(frame(t, 13.0, 0.0))
     assert tracker.max_stuck_s == pytest.approx(3.96 + 2 * 0.04)  # until the drive-away passes 0.1 m
     assert tracker.stuck_events == 1
+
+
+def test_a_config_object_reaches_the_drive_process_and_the_report(tmp_path):
+    config = load_config()
+    config = replace(config, decision=replace(config.decision, max_speed=config.decision.max_speed - 0.5))
+    report = run_mission(MissionOptions(seed=1, world_seed=0, max_time=3.0, out_dir=str(tmp_path), video=False,
+                                        progress=False, config=config))
+    assert report["options"]["config"]["decision"]["max_speed"] == config.decision.max_speed
+    assert load_config(tmp_path / "config.toml") == config
