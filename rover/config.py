@@ -170,7 +170,8 @@ class DecisionConfig:
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
     home_radius: float = 2.0  # [m] stop this close to the start
-    return_by: float = 1.0e9  # [s] mission time after which the rover heads home regardless
+    return_by: float = 470.0  # [s] mission time after which the rover heads home once every sample is aboard
+    give_up_by: float = 800.0  # [s] mission time after which it heads home whatever is left
 
     def __post_init__(self):
         positive = ("throttle", "max_speed", "creep_speed", "decel", "stop_speed", "near_range", "ring_depth",
@@ -179,7 +180,7 @@ class DecisionConfig:
                     "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
                     "rock_lost_time", "rock_merge_radius", "pickup_retry", "stagnation_time", "frontier_retry",
                     "wall_margin", "explore_radius", "revisit_age", "lookahead", "arrive_radius", "replan_interval", "goal_timeout",
-                    "home_radius", "return_by")
+                    "home_radius", "return_by", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")
@@ -207,6 +208,7 @@ class DecisionConfig:
         _require(self.frontier_min_cells >= 1, "decision.frontier_min_cells must be at least 1")
         _require(self.path_turn_done < self.path_turn_angle,
                  "decision.path_turn_done must be below decision.path_turn_angle")
+        _require(self.return_by <= self.give_up_by, "decision.return_by exceeds decision.give_up_by")
 
 
 @dataclass(frozen=True)

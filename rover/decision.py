@@ -365,7 +365,7 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
         memory.enter(Mode.STOP, s.now, "braking")
         memory.closed_since = None
         return _stop(memory, s)
-    if s.now >= s.config.return_by and _plan_home(memory, s):
+    if _time_to_go_home(s) and _plan_home(memory, s):
         return _travel(memory, s)
     if _stagnating(memory, s) and s.now >= memory.next_frontier_search:
         command = _seek_frontier(memory, s)
@@ -373,6 +373,11 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
             return command
     steer = get_steer_angle(s.regions)
     return drive(s.config, s.telemetry.speed, steer, target_speed(s.config, s.clearance, steer))
+
+
+def _time_to_go_home(s: Situation) -> bool:
+    """Past return_by with every sample aboard (the rest of the map is not worth the time), or past give_up_by."""
+    return (s.now >= s.config.return_by and s.samples_left == 0) or s.now >= s.config.give_up_by
 
 
 def _stagnating(memory: NavigationMemory, s: Situation) -> bool:
@@ -498,7 +503,7 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
             return _give_up_goal(memory, s)
     if memory.mode is Mode.GOTO and s.now - memory.goal_since > cfg.goal_timeout:
         return _give_up_goal(memory, s)
-    if memory.mode is Mode.GOTO and s.now >= cfg.return_by and _plan_home(memory, s):
+    if memory.mode is Mode.GOTO and _time_to_go_home(s) and _plan_home(memory, s):
         return _travel(memory, s)
     point, memory.path_index = planning.pursuit_point(memory.path, s.position, cfg.lookahead, memory.path_index)
     error = heading_error(s.position, s.telemetry.yaw, point)

@@ -443,14 +443,15 @@ def test_no_home_while_samples_remain():
         assert rig.mode is Mode.FORWARD
 
 
-def test_return_by_sends_the_rover_home_whatever_is_left():
-    rig = Rig(dataclasses.replace(CONFIG, return_by=5.0, stagnation_time=100.0))
+@pytest.mark.parametrize("samples_left, home_at", [(0, 5.0), (2, 8.0)])
+def test_return_by_sends_a_full_rover_home_and_give_up_by_any_rover(samples_left, home_at):
+    rig = Rig(dataclasses.replace(CONFIG, return_by=5.0, give_up_by=8.0, stagnation_time=100.0))
     corridor(rig)
-    rig.step(speed=1.0, x=100.0)
+    rig.step(speed=1.0, x=100.0, sample_count=samples_left)
     x = 110.0
-    while rig.now < 4.9:
+    while rig.now < home_at - 0.1:
         x += 0.1
-        rig.step(OPEN_FIELD, speed=1.0, x=x)
+        rig.step(OPEN_FIELD, speed=1.0, x=x, sample_count=samples_left)
         assert rig.mode is Mode.FORWARD
-    rig.step(OPEN_FIELD, speed=1.0, x=x + 0.1)
+    rig.step(OPEN_FIELD, speed=1.0, x=x + 0.1, sample_count=samples_left)
     assert rig.mode is Mode.HOME
