@@ -53,8 +53,8 @@ class World:
     def cell(self, x, z):
         """Fine-grid (row, col) indices of world points, clipped to the grid."""
         n = self.heights.shape[0]
-        col = np.clip((np.asarray(x) / self.resolution).astype(np.int64), 0, n - 1)
-        row = np.clip((np.asarray(z) / self.resolution).astype(np.int64), 0, n - 1)
+        col = _clamp((np.asarray(x) / self.resolution).astype(np.int64), 0, n - 1)
+        row = _clamp((np.asarray(z) / self.resolution).astype(np.int64), 0, n - 1)
         return row, col
 
     def height_at(self, x, z) -> np.ndarray:
@@ -62,10 +62,10 @@ class World:
         fx = np.asarray(x, np.float64) / self.resolution - 0.5
         fz = np.asarray(z, np.float64) / self.resolution - 0.5
         n = self.heights.shape[0]
-        x0 = np.clip(np.floor(fx).astype(np.int64), 0, n - 2)
-        z0 = np.clip(np.floor(fz).astype(np.int64), 0, n - 2)
-        tx = np.clip(fx - x0, 0.0, 1.0)
-        tz = np.clip(fz - z0, 0.0, 1.0)
+        x0 = _clamp(np.floor(fx).astype(np.int64), 0, n - 2)
+        z0 = _clamp(np.floor(fz).astype(np.int64), 0, n - 2)
+        tx = _clamp(fx - x0, 0.0, 1.0)
+        tz = _clamp(fz - z0, 0.0, 1.0)
         h = self.heights
         top = h[z0, x0] * (1 - tx) + h[z0, x0 + 1] * tx
         bottom = h[z0 + 1, x0] * (1 - tx) + h[z0 + 1, x0 + 1] * tx
@@ -77,6 +77,11 @@ class World:
         z = np.asarray(z)
         outside = (x < 0) | (z < 0) | (x >= self.size) | (z >= self.size)
         return self.blocked[self.cell(x, z)] | outside
+
+
+def _clamp(values: np.ndarray, low, high) -> np.ndarray:
+    """np.clip without its per-call overhead (this runs several times per physics step)."""
+    return np.minimum(np.maximum(values, low), high)
 
 
 def _grid_centres(n: int, resolution: float) -> np.ndarray:
