@@ -160,8 +160,17 @@ def blocked_points(world: World, x: float, z: float, yaw: float, outline: np.nda
     return int(np.count_nonzero(world.is_blocked(wx, wz)))
 
 
+@functools.lru_cache(maxsize=8)
+def reach(params: SimParams) -> float:
+    """[m] farthest a footprint or wheel point gets from the origin, plus one grid cell's diagonal."""
+    wheel = math.hypot(max(params.wheel_ahead, params.wheel_behind), params.track / 2)
+    return max(float(np.hypot(*footprint(params).T).max()), wheel) + 0.15
+
+
 def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
     """Elevation, terrain pitch and roll from the heights under the four wheels."""
+    if world.clearance_at(state.x, state.z) > reach(params):
+        return replace(state, elevation=-params.origin_below_ground, terrain_pitch=0.0, roll=0.0)
     wheels = np.array([[params.wheel_ahead, params.track / 2], [params.wheel_ahead, -params.track / 2],
                        [-params.wheel_behind, params.track / 2], [-params.wheel_behind, -params.track / 2]])
     wx, wz = _body_to_world(state.x, state.z, state.yaw, wheels)
@@ -245,7 +254,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     x, z = state.x + vx * dt, state.z + vz * dt
     outline = footprint(params)
     contact = False
-    if blocked_points(world, x, z, yaw, outline):
+    if world.clearance_at(x, z) <= reach(params) and blocked_points(world, x, z, yaw, outline):
         contact = True
         before = blocked_points(world, state.x, state.z, state.yaw, outline)
         if blocked_points(world, state.x, state.z, yaw, outline) > before:

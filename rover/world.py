@@ -11,6 +11,7 @@ that missions are scored against.
 from __future__ import annotations
 
 import csv
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import numpy as np
 
 WORLD_SIZE = 200.0  # [m] both worlds span x, z in [0, 200]
 UNITY_START = (99.67, 85.589)  # [m] the rover prefab's position in proto3.unity
-FLOOR_COLOUR = (226, 206, 190)  # RGB, a little above the dataset's median floor pixel (212, 192, 178)
+FLOOR_COLOUR = (244, 222, 206)  # RGB, the dataset's median floor pixel in the bottom 40 rows (245, 223, 208)
 WALL_COLOUR = (62, 42, 34)  # RGB, lit canyon wall (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
 BOULDER_COLOUR = (40, 36, 35)  # RGB, the dark obstacle rocks
 
@@ -71,6 +72,23 @@ class World:
         bottom = h[z0 + 1, x0] * (1 - tx) + h[z0 + 1, x0 + 1] * tx
         return top * (1 - tz) + bottom * tz
 
+    @functools.cached_property
+    def relief_clearance(self) -> np.ndarray:
+        """(n, n) float32 [m]: distance from each cell to the nearest raised (> 1 mm) or blocked cell.
+
+        Where it exceeds the rover's reach, the ground under it is flat and nothing can touch it,
+        which lets the physics skip its terrain and contact queries on open floor.
+        """
+        flat = ((self.heights <= 1e-3) & ~self.blocked).astype(np.uint8)
+        return cv2.distanceTransform(flat, cv2.DIST_L2, 5) * np.float32(self.resolution)
+
+    def clearance_at(self, x: float, z: float) -> float:
+        """:attr:`relief_clearance` [m] at one world point (0 outside the world)."""
+        if not (0 <= x < self.size and 0 <= z < self.size):
+            return 0.0
+        n = self.heights.shape[0]
+        return float(self.relief_clearance[min(int(z / self.resolution), n - 1), min(int(x / self.resolution), n - 1)])
+
     def is_blocked(self, x, z) -> np.ndarray:
         """True where world points fall on a blocked cell or outside the world."""
         x = np.asarray(x)
@@ -111,7 +129,7 @@ def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.n
     large = _smooth_noise(rng, n, 60.0 / res)
     fine = _smooth_noise(rng, n, 0.6 / res)
     speckle = _smooth_noise(rng, n, 0.25 / res)
-    floor_light = (1.0 + 0.09 * large + 0.05 * fine + 0.02 * speckle
+    floor_light = (1.0 + 0.1 * large + 0.08 * fine + 0.03 * speckle
                    - params.floor_shadow_depth * np.exp(-floor_distance / params.floor_shadow_range))
     wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large)
     foot = cv2.dilate(heights.astype(np.float32), np.ones((5, 5), np.uint8))  # dark right to the wall's foot

@@ -159,7 +159,7 @@ def test_rendered_frames_are_not_trivially_thresholded(unity):
     """Lighting varies: floor pixels spread over tens of levels and shadowed floor falls below the threshold."""
     sim_image = Renderer(unity).render(camera_pose(settle(BodyState(x=99.67, z=85.589, yaw=56.8), PARAMS, unity),
                                                    PARAMS))
-    floor = sim_image[120:].reshape(-1, 3).astype(int)
-    assert np.percentile(floor[:, 0], 95) - np.percentile(floor[:, 0], 5) > 20
+    floor = sim_image[120:].reshape(-1, 3).astype(int).mean(axis=1)
+    assert np.percentile(floor, 95) - np.percentile(floor, 5) > 20
     walls = sim_image[40:75].reshape(-1, 3)
     assert 0.02 < (walls.max(axis=1) > 60).mean() < 0.98
