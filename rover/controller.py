@@ -33,6 +33,7 @@ class Controller:
         self.insets = supporting_functions.InsetRenderer(ground_truth)
         self.state = RoverState.fresh(config.mapping.world_size, config.mapping)
         self.bad_telemetry = 0
+        self.culture = "en"  # the simulator's number culture, from the last good telemetry
         self.last_telemetry: Telemetry | None = None  # the last usable telemetry (for the status)
         self.answered_telemetry: Telemetry | None = None  # the frame just answered; None if it was unusable
         self.fps = 0.0  # [1/s] frames per wall-clock second over the last status interval
@@ -53,16 +54,17 @@ class Controller:
             telemetry = parse_telemetry(data)
         except TelemetryError as exc:
             self._warn_bad(str(exc))
-            return encode_command(SAFE_COMMAND)
+            return encode_command(SAFE_COMMAND, culture=self.culture)
         except Exception as exc:
             self._warn_bad(f"unparsable telemetry ({type(exc).__name__}: {str(exc)[:80]})")
-            return encode_command(SAFE_COMMAND)
+            return encode_command(SAFE_COMMAND, culture=self.culture)
         self.last_telemetry = self.answered_telemetry = telemetry
+        self.culture = telemetry.culture
         try:
             return self._drive(telemetry)
         except Exception:
             log.exception("controller failed on a frame; sending the safe command")
-            return encode_command(SAFE_COMMAND)
+            return encode_command(SAFE_COMMAND, culture=self.culture)
 
     def _warn_bad(self, message: str) -> None:
         self.bad_telemetry += 1
@@ -141,7 +143,7 @@ class Controller:
         inset1, inset2 = self.insets.render(
             state.worldmap.image(), perception.vision_image, mission_time=now,
             detections=state.rocks_located, samples=state.sample_positions, collected=state.samples_collected)
-        return encode_command(command, inset1, inset2)
+        return encode_command(command, inset1, inset2, culture=telemetry.culture)
 
 
 def format_status_line(status: dict) -> str:

@@ -57,6 +57,7 @@ class Telemetry:
     samples_y: tuple[float, ...]
     image: np.ndarray = field(repr=False)  # (160, 320, 3) uint8 RGB
     time: float | None = None  # [s] simulated clock, sent only by the headless simulator
+    culture: str = "en"  # "de" when the simulator writes decimal commas; replies must match
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,15 @@ def _number_list(data: dict, name: str) -> tuple[float, ...]:
         raise TelemetryError(name, str(exc)) from None
 
 
+def position_culture(position: str) -> str:
+    """The simulator's culture, read off its ``position`` field: "de" when the decimal mark is a comma.
+
+    The simulator parses our replies with float.Parse in that same culture, where "0.2000"
+    would read as 2000; see :func:`encode_command`.
+    """
+    return "de" if position.rfind(",") > position.rfind(".") else "en"
+
+
 def _position(data: dict) -> tuple[float, float]:
     raw = data.get("position")
     if not isinstance(raw, str):
@@ -257,35 +267,43 @@ def parse_telemetry(data: object) -> Telemetry:
         samples_y=samples_y,
         image=decode_image(data.get("image")),
         time=clock,
+        culture=position_culture(data["position"]),
         **angles,
     )
 
 
-def _command_number(name: str, value: float) -> str:
+def _command_number(name: str, value: float, culture: str) -> str:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(f"command {name}: expected a number, got {type(value).__name__}")
     value = float(value)
     if not math.isfinite(value) or abs(value) > MAX_ABS_VALUE:
         raise ValueError(f"command {name}: refusing to send {value} (non-finite or beyond {MAX_ABS_VALUE:g})")
-    return f"{value:.4f}"
+    text = f"{value:.4f}"
+    return text.replace(".", ",") if culture == "de" else text
 
 
-def encode_command(command: Command, inset1: str = "", inset2: str = "") -> tuple[str, dict[str, str]]:
+def encode_command(command: Command, inset1: str = "", inset2: str = "",
+                   culture: str = "en") -> tuple[str, dict[str, str]]:
     """Return the (event, payload) the simulator accepts for ``command``; all values are strings.
+
+    Numbers are written with the decimal mark of the simulator's ``culture`` ("en" or "de"),
+    since it parses them with float.Parse in its own culture.
 
     Raises ValueError instead of producing a reply the simulator would choke on (a
     non-finite or huge number, a non-string inset); the caller then sends SAFE_COMMAND.
     Insets are expected to come from base64.b64encode, so their content is not re-checked.
     """
+    if culture not in ("en", "de"):
+        raise ValueError(f"unknown culture {culture!r} (expected 'en' or 'de')")
     if command.pickup:
         return "pickup", {}
     for name, inset in (("inset_image1", inset1), ("inset_image2", inset2)):
         if not isinstance(inset, str):
             raise ValueError(f"command {name}: expected a base64 string, got {type(inset).__name__}")
     return "data", {
-        "throttle": _command_number("throttle", command.throttle),
-        "brake": _command_number("brake", command.brake),
-        "steering_angle": _command_number("steering_angle", command.steer),
+        "throttle": _command_number("throttle", command.throttle, culture),
+        "brake": _command_number("brake", command.brake, culture),
+        "steering_angle": _command_number("steering_angle", command.steer, culture),
         "inset_image1": inset1,
         "inset_image2": inset2,
     }

@@ -239,3 +239,37 @@ def test_encode_command_pickup_and_bad_values():
             encode_command(bad)
     with pytest.raises(ValueError, match="inset_image2"):
         encode_command(Command(), "", b"bytes")
+
+
+
+def test_replies_follow_the_culture_the_telemetry_was_written_in():
+    from rover.protocol import position_culture
+    from rover.simulator import parse_dotnet_float
+
+    assert position_culture("99,6700;85,5890") == "de"
+    assert position_culture("99.6700;85.5890") == "en"
+    assert position_culture("1,234.5678;85.5890") == "en"
+    _, payload = encode_command(Command(throttle=0.2, brake=1.0, steer=-12.5), culture="de")
+    assert payload["throttle"] == "0,2000"
+    # read back the way the simulator's float.Parse does on a German machine
+    assert parse_dotnet_float(payload["throttle"], "de") == pytest.approx(0.2)
+    assert parse_dotnet_float(payload["steering_angle"], "de") == pytest.approx(-12.5)
+    with pytest.raises(ValueError, match="culture"):
+        encode_command(Command(), culture="fr")
+
+
+def test_controller_answers_a_german_simulator_in_its_culture():
+    from rover.config import Config
+    from rover.controller import Controller
+    from rover.simulator import RoverSim
+    from rover.world import flat_world
+
+    sim = RoverSim(flat_world(), culture="de")
+    telemetry, _ = sim.reset(seed=0)
+    controller = Controller(Config())
+    for _ in range(30):
+        event, reply = controller.handle(telemetry)
+        assert event != "data" or "," in reply["throttle"]
+        telemetry, *_ = sim.step(event, reply)
+    assert sim.dropped_commands == 0
+    assert float(telemetry["throttle"].replace(",", ".")) <= 1.0  # 0,2 read as 0.2, not 2000

@@ -33,6 +33,7 @@ from rover.controller import Controller, guard_pickup
 from rover.legacy_client import FRAGMENT_BYTES, LegacyClient
 from rover.protocol import Command, format_n2, format_n4, parse_telemetry
 from rover.recording import read_recording
+from rover.simulator import parse_dotnet_float
 
 COMMAND_KEYS = {"throttle", "brake", "steering_angle", "inset_image1", "inset_image2"}
 SAFE_REPLY = {"throttle": "0.0000", "brake": "1.0000", "steering_angle": "0.0000"}
@@ -120,13 +121,14 @@ def telemetry(frame, jpeg: bytes, culture: str = "en", **overrides) -> dict:
     return payload
 
 
-def assert_command(event: str, data: dict) -> None:
-    """A reply the simulator accepts: ``data`` with numeric strings and valid base64 JPEG insets."""
+def assert_command(event: str, data: dict, culture: str = "en") -> None:
+    """A reply the simulator accepts: ``data`` with numeric strings (read as the simulator's
+    float.Parse does in ``culture``) and valid base64 JPEG insets."""
     assert event == "data", (event, data)
     assert set(data) == COMMAND_KEYS
     assert all(isinstance(v, str) for v in data.values())
     for key in ("throttle", "brake", "steering_angle"):
-        assert math.isfinite(float(data[key])), data[key]
+        assert math.isfinite(parse_dotnet_float(data[key], culture)), data[key]
     for key in ("inset_image1", "inset_image2"):
         if data[key]:
             raw = base64.b64decode(data[key], validate=True)
@@ -181,7 +183,7 @@ def test_legacy_client_gets_exactly_one_answer_per_telemetry(server, frames, cul
             payload = telemetry(frame, jpeg, culture)
             assert len(json.dumps(payload)) > 4 * FRAGMENT_BYTES  # sent as several fragments
             client.send_event("telemetry", payload)
-            assert_command(*client.receive_event())
+            assert_command(*client.receive_event(), culture)
         assert client.pong_received, "the client's engine.io ping '2' was not answered with '3'"
         assert_silent(client)
 
