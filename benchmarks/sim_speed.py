@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 
@@ -57,15 +58,23 @@ def main() -> None:
     print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step):.2f} ms wall, "
           f"{step_cpu:.2f} ms CPU")
     for in_process in (True, False):
+        cpu_start = time.process_time()
+        children_start = resource.getrusage(resource.RUSAGE_CHILDREN)
         with tempfile.TemporaryDirectory() as out:
             report = run_mission(MissionOptions(seed=args.seed, world_seed=args.world_seed,
                                                 max_time=args.mission_time, out_dir=out, video=False,
                                                 in_process=in_process, progress=False))
+        own_cpu = time.process_time() - cpu_start
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
+        drive_cpu = (children.ru_utime - children_start.ru_utime) + (children.ru_stime - children_start.ru_stime)
         label = "in-process controller" if in_process else "rover drive over the socket"
-        ratio = report["sim_time_s"] / report["wall_time_s"]
-        print(f"mission, {label}: {report['sim_time_s']:.0f} s simulated in {report['wall_time_s']:.1f} s wall "
-              f"= {ratio:.1f}x real time ({report['frames']} frames, "
+        sim_time = report["sim_time_s"]
+        print(f"mission, {label}: {sim_time:.0f} s simulated in {report['wall_time_s']:.1f} s wall "
+              f"= {sim_time / report['wall_time_s']:.1f}x real time ({report['frames']} frames, "
               f"{1000 * report['wall_time_s'] / report['frames']:.2f} ms per exchange)")
+        busiest = max(own_cpu, drive_cpu)  # two processes can overlap on two cores; one cannot
+        print(f"  CPU: simulator process {own_cpu:.1f} s, rover drive process {drive_cpu:.1f} s "
+              f"-> {sim_time / busiest:.1f}x real time if the busiest process had a core to itself")
 
 
 if __name__ == "__main__":

@@ -30,10 +30,11 @@ def test_short_closed_loop_mission_over_the_socket_writes_the_report(tmp_path):
     assert video.isOpened() and video.get(cv2.CAP_PROP_FRAME_COUNT) > 10
 
 
-def test_same_seeds_give_the_same_report(tmp_path):
+@pytest.mark.parametrize("in_process, max_time", [(True, 15.0), (False, 8.0)])
+def test_same_seeds_give_the_same_report(tmp_path, in_process, max_time):
     def once(name):
-        report = run_mission(MissionOptions(seed=4, world_seed=3, max_time=15.0, out_dir=str(tmp_path / name),
-                                            video=False, in_process=True, progress=False))
+        report = run_mission(MissionOptions(seed=4, world_seed=3, max_time=max_time, out_dir=str(tmp_path / name),
+                                            video=False, in_process=in_process, progress=False))
         report.pop("wall_time_s")
         report["options"].pop("out_dir")
         return report
