@@ -12,6 +12,7 @@ tuning). The report is a function of (world, seed, config) only, apart from ``wa
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import math
@@ -65,7 +66,10 @@ class MissionOptions:
 
 
 def build_world(options: MissionOptions) -> World:
-    """The Unity world when its files are given, else the generated world for ``world_seed``."""
+    """The Unity world when its files are given, else the generated world for ``world_seed``.
+
+    Worlds are cached (the last two), so a tuning sweep over seeds or configs builds each once.
+    """
     paths = (options.map_path, options.heights_path, options.spawns_path)
     if any(paths):
         if not all(paths):
@@ -73,8 +77,16 @@ def build_world(options: MissionOptions) -> World:
         for flag, path in zip(("--map", "--heights", "--spawns"), paths):
             if not Path(path).is_file():
                 raise ConfigError(f"{flag}: {path} not found")
-        return unity_world(*paths)
-    return generate_world(options.world_seed)
+        return _cached_world(None, *(str(Path(p).resolve()) for p in paths))
+    return _cached_world(options.world_seed, None, None, None)
+
+
+@functools.lru_cache(maxsize=2)
+def _cached_world(world_seed: int | None, map_path: str | None, heights_path: str | None,
+                  spawns_path: str | None) -> World:
+    if map_path is not None:
+        return unity_world(map_path, heights_path, spawns_path)
+    return generate_world(world_seed)
 
 
 @dataclass

@@ -94,3 +94,22 @@ def test_generated_world_walls_slope_and_spawns_are_near_walls(generated):
     wall = heights > 1.0
     assert 0.0 < np.percentile(np.hypot(*np.gradient(heights, generated.resolution))[wall], 50) < 10.0
     assert blocked_points(generated, *generated.start, 0.0, footprint(SimParams())) == 0
+
+
+def pickup_pose_exists(world, x, z) -> bool:
+    """Is there a free rover pose whose near_sample capsule reaches a sample at (x, z)?"""
+    params = SimParams()
+    outline = footprint(params)
+    for yaw in range(0, 360, 10):
+        heading = np.radians(yaw)
+        for ahead in np.linspace(params.near_sample_ahead - 0.5, params.near_sample_ahead, 6):
+            ox, oz = x - ahead * np.cos(heading), z - ahead * np.sin(heading)
+            if blocked_points(world, ox, oz, yaw, outline) == 0:
+                return True
+    return False
+
+
+@pytest.mark.parametrize("name", ["unity", "generated"])
+def test_every_spawn_point_can_be_picked_up(name, request):
+    world = request.getfixturevalue(name)
+    assert all(pickup_pose_exists(world, x, z) for x, z in world.spawn_points)
