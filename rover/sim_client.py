@@ -20,6 +20,7 @@ from rover.simulator import RoverSim
 log = logging.getLogger(__name__)
 
 RECONNECT_DELAY = 0.005  # [s] the simulator's reconnectDelay (5 ms, no backoff)
+PING_INTERVAL = 25.0  # [s] wall time after a pong before the simulator's client pings again
 REPLY_EVENTS = ("data", "manual", "pickup", "fixed_turn")
 
 # Called after every frame with (telemetry payload or None, info); return True to stop.
@@ -32,6 +33,7 @@ class ClientStats:
     telemetry_sent: int = 0
     events_received: int = 0
     ignored_events: int = 0  # events the simulator has no handler for
+    pings_sent: int = 0  # "2" packets after the one each connect sends
 
 
 def _ignore(_telemetry: dict | None, _info: dict) -> bool:
@@ -42,12 +44,13 @@ class SimClient:
     """Runs one :class:`RoverSim` over the socket until ``on_frame`` says stop or ``wall_limit`` passes."""
 
     def __init__(self, sim: RoverSim, host: str = "127.0.0.1", port: int = 4567, realtime: bool = False,
-                 receive_timeout: float = 1.0):
+                 receive_timeout: float = 1.0, ping_interval: float = PING_INTERVAL):
         self.sim = sim
         self.host = host
         self.port = port
         self.realtime = realtime
         self.receive_timeout = receive_timeout
+        self.ping_interval = ping_interval
         self.stats = ClientStats()
         self._wall_origin: float | None = None
 
@@ -94,9 +97,16 @@ class SimClient:
         for _ in range(2):
             if self._frame(client, "open", None, on_frame):
                 return True
+        last_ping = time.monotonic()  # LegacyClient.connect sent the first "2"
         while True:
-            if wall_limit is not None and time.monotonic() - started > wall_limit:
+            now = time.monotonic()
+            if wall_limit is not None and now - started > wall_limit:
                 return True
+            if client.pong_received and now - last_ping >= self.ping_interval:
+                client.pong_received = False
+                client.send_text("2")
+                self.stats.pings_sent += 1
+                last_ping = now
             try:
                 name, data = client.receive_event(self.receive_timeout)
             except TimeoutError:

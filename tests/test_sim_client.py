@@ -73,3 +73,12 @@ def test_realtime_paces_simulated_time_to_the_wall_clock(world, drive):
     SimClient(sim, port=drive.port, realtime=True).run(lambda t, info: info["time"] >= 1.0, wall_limit=20.0,
                                                        connect_limit=10.0)
     assert time.monotonic() - started >= 0.95
+
+
+def test_pings_again_after_each_pong_like_the_simulator(world, drive):
+    sim = RoverSim(world)
+    sim.reset(seed=1)
+    client = SimClient(sim, port=drive.port, ping_interval=0.2)
+    started = time.monotonic()
+    stats = client.run(lambda t, info: time.monotonic() - started > 1.5, wall_limit=20.0, connect_limit=10.0)
+    assert stats.pings_sent >= 3
