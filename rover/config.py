@@ -159,12 +159,13 @@ class DecisionConfig:
     frontier_min_cells: int = 3  # [cells] smallest frontier cluster worth a visit
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
     explore_radius: float = 5.0  # [m] passable ground farther than this from the rover's track is unexplored
-    passable_share: float = 0.25  # share of a cell's evidence that must be navigable for paths through it
+    search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
+    passable_share: float = 0.15  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 0.5  # [frames] evidence below which a cell still counts as unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
-    arrive_radius: float = 1.5  # [m] a path goal this close is reached
+    arrive_radius: float = 2.5  # [m] a path goal this close is reached
     replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
     goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
@@ -179,7 +180,7 @@ class DecisionConfig:
                     "blocked_time", "blocked_distance", "stop_turn_timeout", "turn_stall_time", "reverse_throttle",
                     "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
                     "rock_lost_time", "rock_merge_radius", "pickup_retry", "stagnation_time", "frontier_retry",
-                    "wall_margin", "explore_radius", "revisit_age", "lookahead", "arrive_radius", "replan_interval", "goal_timeout",
+                    "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead", "arrive_radius", "replan_interval", "goal_timeout",
                     "home_radius", "return_by", "give_up_by")
         for name in positive:
             value = getattr(self, name)

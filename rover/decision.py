@@ -92,6 +92,7 @@ class NavigationMemory:
     goal_since: float = 0.0  # [s]
     planned_at: float = -math.inf  # [s]
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
+    fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
 
     def enter(self, mode: Mode, now: float, phase: str = "") -> None:
         self.mode, self.mode_since = mode, now
@@ -362,8 +363,12 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
         memory.closed_since = s.now
     if memory.closed_since is not None and (s.now - memory.closed_since >= s.config.stop_delay
                                             or s.clearance < s.config.stop_distance):
-        memory.enter(Mode.STOP, s.now, "braking")
         memory.closed_since = None
+        if s.now >= memory.next_frontier_search:  # a dead end: the map may know a better way on than turning
+            command = _seek_frontier(memory, s)
+            if command is not None:
+                return command
+        memory.enter(Mode.STOP, s.now, "braking")
         return _stop(memory, s)
     if _time_to_go_home(s) and _plan_home(memory, s):
         return _travel(memory, s)
@@ -573,14 +578,16 @@ def _rover_cell(s: Situation) -> tuple[int, int]:
 def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.ndarray, known: np.ndarray,
                        cost: np.ndarray, min_cells: int) -> np.ndarray:
     """Reachable-looking ground still to explore: classic frontier cells (passable next to unknown)
-    and passable ground the rover has not yet been within explore_radius of.
+    and passable ground the rover has not yet been within explore_radius (search_radius in
+    the fine search) of.
 
     The second kind matters because walls hide what lies around a bend, and their projection
     paints that hidden ground as (weak) obstacle, so a canyon's continuation rarely shows up
     as unknown on the map.
     """
     cfg = s.config
-    unexplored = navigable & (planning.distance_to(memory.visited) > cfg.explore_radius)
+    radius = cfg.search_radius if memory.fine_search else cfg.explore_radius
+    unexplored = navigable & (planning.distance_to(memory.visited) > radius)
     goals = planning.frontier_mask(navigable, known, 1) | unexplored
     goals = planning.drop_small_clusters(goals, min_cells) & np.isfinite(cost)
     return goals & ~planning.disk_mask(goals.shape, memory.finished_goals, cfg.explored_radius)
@@ -597,6 +604,9 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     if cells is not None:
         _set_path(memory, s, Mode.GOTO, cells)
         return _travel(memory, s)
+    if s.samples_left > 0 and not memory.fine_search:
+        memory.fine_search = True  # samples hide in pockets the sweep only glanced into: look closer
+        return _seek_frontier(memory, s)
     if s.samples_left == 0 and _plan_home(memory, s):
         return _travel(memory, s)
     memory.next_frontier_search = s.now + cfg.frontier_retry

@@ -434,9 +434,23 @@ def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_a
     assert held.brake > 0 and held.throttle == 0 and not held.pickup
 
 
-def test_no_home_while_samples_remain():
+def test_with_samples_missing_the_swept_map_is_searched_closer_instead_of_going_home():
     rig = Rig()
     corridor(rig)
+    _drove(rig, range(90, 131))  # along the middle, y = 100: the 11 m wide corridor counts as swept
+    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+        assert rig.mode is not Mode.HOME
+    assert rig.mode is Mode.GOTO and rig.state.navigation.fine_search
+    goal = rig.state.navigation.goal
+    assert abs(goal[1] + 0.5 - 100.0) > CONFIG.search_radius  # toward a side of the corridor
+
+
+def test_no_home_while_samples_remain_even_when_nothing_is_left_to_search():
+    rig = Rig()
+    navigable = np.zeros((200, 200), bool)
+    navigable[98:103, 90:131] = True  # 5 m wide: the track along y = 100 covers it at any radius
+    _paint(rig.state, navigable)
     _drove(rig, range(90, 131))
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
         rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
