@@ -156,8 +156,8 @@ class Renderer:
             left = -dx * s + dz * c
             radius = size / 2
             u = self.level_cx - f * left / ahead
-            v = self.level_cy - f * (ground + 0.8 * radius - pose.height) / ahead
-            rx, ry = f * radius / ahead, 0.8 * f * radius / ahead
+            v = self.level_cy - f * (ground + 0.9 * radius - pose.height) / ahead
+            rx, ry = f * radius / ahead, 0.9 * f * radius / ahead  # example_rock1: about as tall as wide
             x0, x1 = int(u - rx - 1), int(u + rx + 2)
             y0, y1 = int(v - ry - 1), int(v + ry + 2)
             if x1 <= 0 or y1 <= 0 or x0 >= self.level_width or y0 >= self.level_height:

@@ -110,17 +110,20 @@ def test_positive_pitch_is_nose_down_and_positive_roll_raises_the_right_side():
     assert roll_right > roll_left + 5  # right side up: the horizon drops on the right of the image
 
 
-def test_a_sample_ahead_is_rock_coloured_and_not_terrain():
-    world = flat_world()
-    renderer = Renderer(world)
+def test_a_sample_ahead_looks_like_example_rock1(calibration_dir):
+    """example_rock1.jpg: a sample about 0.8 m ahead of the camera, 270 rock pixels in cols 152-169, rows 92-109."""
+    real = cv2.cvtColor(cv2.imread(str(calibration_dir / "example_rock1.jpg")), cv2.COLOR_BGR2RGB)
+    real_rock = color_thresh(real, PERCEPTION.rock_low, PERCEPTION.rock_high)
+    renderer = Renderer(flat_world())
     pose = CameraPose(x=100.0, z=100.0, height=0.2144, yaw=0.0)
-    image = renderer.render(pose, np.array([[101.5, 100.0, 0.18]]))
+    sample = np.array([[100.8 + 0.075, 100.0, 0.15]])
+    image = renderer.render(pose, sample)
     rock = color_thresh(image, PERCEPTION.rock_low, PERCEPTION.rock_high)
-    ys, xs = rock.nonzero()
-    assert 100 < rock.sum() < 1500  # example_rock1.jpg shows 270 px for a sample about 1.5 m ahead
-    assert abs(xs.mean() - 159.5) < 3 and ys.mean() > 79.5
+    assert 0.5 < rock.sum() / real_rock.sum() < 2.0
+    (ys, xs), (real_ys, real_xs) = rock.nonzero(), real_rock.nonzero()
+    assert abs(ys.max() - real_ys.max()) <= 4 and abs(xs.mean() - real_xs.mean()) <= 4
     assert not color_thresh(image, PERCEPTION.terrain_low, PERCEPTION.terrain_high)[rock > 0].any()
-    hidden = renderer.render(replace(pose, yaw=180.0), np.array([[101.5, 100.0, 0.18]]))
+    hidden = renderer.render(replace(pose, yaw=180.0), sample)
     assert color_thresh(hidden, PERCEPTION.rock_low, PERCEPTION.rock_high).sum() == 0
 
 
