@@ -12,6 +12,7 @@ tuning). The report is a function of (world, seed, config) only, apart from ``wa
 from __future__ import annotations
 
 import argparse
+import collections
 import functools
 import json
 import logging
@@ -190,6 +191,40 @@ class InProcessDrive:
         pass
 
 
+def run_in_process(sim: RoverSim, controller, on_frame, wall_limit: float | None = None) -> None:
+    """The socket exchange without the socket, message for message.
+
+    Like the simulator's client it starts two telemetry chains (the two ``open`` events of a
+    connect) and answers the controller's replies in order, so a run gives the same report in
+    process as over the wire. A command the simulator drops ends its chain, as it would. At
+    the end the controller still sees the telemetry in flight, as the socket client lets it.
+    """
+    started = time.monotonic()
+    pending = collections.deque()
+    try:
+        for _ in range(2):
+            telemetry, _, _, _, info = sim.step("open")
+            pending.append(telemetry)
+            if on_frame(telemetry, info):
+                return
+        while pending:
+            event, payload = controller.handle(pending.popleft())
+            telemetry, _, _, _, info = sim.step(event, payload)
+            if telemetry is None:
+                log.error("the simulator dropped a command (%s); that exchange chain stalls as it would for real",
+                          sim.last_drop_reason)
+            else:
+                pending.append(telemetry)
+            if on_frame(telemetry, info):
+                return
+            if wall_limit is not None and time.monotonic() - started > wall_limit:
+                return
+        log.error("every exchange chain has stalled")
+    finally:
+        for telemetry in pending:
+            controller.handle(telemetry)
+
+
 def map_comparison(worldmap: np.ndarray, ground_truth: np.ndarray, scale: int = 3) -> np.ndarray:
     """North-up RGB picture: truth grey, correctly mapped green, wrongly mapped red, rocks yellow."""
     from rover.supporting_functions import navigable_cells
@@ -237,7 +272,7 @@ def run_mission(options: MissionOptions) -> dict:
         Path(config_path).write_text(config_to_toml(config), encoding="utf-8")
     world = build_world(options)
     sim = RoverSim(world, culture=options.culture, frame_dt=options.frame_dt)
-    telemetry, info = sim.reset(seed=options.seed)
+    sim.reset(seed=options.seed)
     tracker = MissionTracker(start=world.start)
     video = _Video(out / "run.mp4", fps=1.0 / VIDEO_EVERY_S) if options.video else None
     drive = InProcessDrive(config) if options.in_process else DriveProcess(config_path, out / "drive.log")
@@ -268,18 +303,7 @@ def run_mission(options: MissionOptions) -> dict:
 
     try:
         if options.in_process:
-            controller = drive.controller
-            while True:
-                event, payload = controller.handle(telemetry)
-                telemetry, _, _, _, info = sim.step(event, payload)
-                if on_frame(telemetry, info):
-                    break
-                if telemetry is None:
-                    log.error("the simulator dropped a command (%s); the exchange stalls as it would for real",
-                              sim.last_drop_reason)
-                    break
-                if options.wall_limit is not None and time.monotonic() - wall_start > options.wall_limit:
-                    break
+            run_in_process(sim, drive.controller, on_frame, options.wall_limit)
         else:
             from rover.sim_client import SimClient
 

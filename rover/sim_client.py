@@ -34,6 +34,7 @@ class ClientStats:
     events_received: int = 0
     ignored_events: int = 0  # events the simulator has no handler for
     pings_sent: int = 0  # "2" packets after the one each connect sends
+    replies_drained: int = 0  # replies to the last telemetry, read (not answered) when the run ends
 
 
 def _ignore(_telemetry: dict | None, _info: dict) -> bool:
@@ -94,14 +95,20 @@ class SimClient:
     def _exchange(self, client: LegacyClient, on_frame: FrameHook, started: float,
                   wall_limit: float | None) -> bool:
         """One connection's lifetime; True when the run should end."""
+        sent_before, replies = self.stats.telemetry_sent, 0
+
+        def finish() -> bool:
+            self._drain(client, self.stats.telemetry_sent - sent_before - replies)
+            return True
+
         for _ in range(2):
             if self._frame(client, "open", None, on_frame):
-                return True
+                return finish()
         last_ping = time.monotonic()  # LegacyClient.connect sent the first "2"
         while True:
             now = time.monotonic()
             if wall_limit is not None and now - started > wall_limit:
-                return True
+                return finish()
             if client.pong_received and now - last_ping >= self.ping_interval:
                 client.pong_received = False
                 client.send_text("2")
@@ -113,10 +120,25 @@ class SimClient:
                 self._check_peer()
                 continue
             self.stats.events_received += 1
-            if name not in REPLY_EVENTS:
+            if name in REPLY_EVENTS:
+                replies += 1
+            else:
                 self.stats.ignored_events += 1
             if self._frame(client, name, data, on_frame):
-                return True
+                return finish()
+
+    def _drain(self, client: LegacyClient, outstanding: int, timeout: float = 5.0) -> None:
+        """Wait for the controller to answer the telemetry still in flight, so that its state
+        (map, counters) has seen every frame the simulator produced when the run ends."""
+        deadline = time.monotonic() + timeout
+        while outstanding > 0 and time.monotonic() < deadline:
+            try:
+                name, _ = client.receive_event(max(deadline - time.monotonic(), 0.001))
+            except TimeoutError:
+                return
+            if name in REPLY_EVENTS:
+                outstanding -= 1
+                self.stats.replies_drained += 1
 
     def _check_peer(self) -> None:
         if not self._peer_alive():

@@ -44,6 +44,17 @@ def test_same_seeds_give_the_same_report(tmp_path, in_process, max_time):
     assert first["final_distance_to_start_m"] > 0.5  # it drove somewhere
 
 
+def test_in_process_runs_give_the_wire_report(tmp_path):
+    def once(in_process):
+        report = run_mission(MissionOptions(seed=5, world_seed=2, max_time=8.0, out_dir=str(tmp_path / str(in_process)),
+                                            video=False, in_process=in_process, progress=False))
+        report.pop("wall_time_s")
+        report.pop("options")
+        return report
+
+    assert once(True) == once(False)
+
+
 def test_german_culture_telemetry_is_understood_by_the_controller(tmp_path):
     report = run_mission(MissionOptions(seed=1, world_seed=0, max_time=4.0, out_dir=str(tmp_path), video=False,
                                         in_process=True, progress=False, culture="de"))
