@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from rover.camera import camera_pose
-from rover.mission import MissionOptions, run_mission
+from rover.mission import MissionOptions, build_world, run_mission
 from rover.simulator import RoverSim
 from rover.world import generate_world
 
@@ -58,12 +58,13 @@ def main() -> None:
     print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step):.2f} ms wall, "
           f"{step_cpu:.2f} ms CPU")
     for in_process in (True, False):
-        cpu_start = time.process_time()
-        children_start = resource.getrusage(resource.RUSAGE_CHILDREN)
         with tempfile.TemporaryDirectory() as out:
-            report = run_mission(MissionOptions(seed=args.seed, world_seed=args.world_seed,
-                                                max_time=args.mission_time, out_dir=out, video=False,
-                                                in_process=in_process, progress=False))
+            options = MissionOptions(seed=args.seed, world_seed=args.world_seed, max_time=args.mission_time,
+                                     out_dir=out, video=False, in_process=in_process, progress=False)
+            build_world(options)  # cached: the CPU figures below are the mission's, not world generation's
+            cpu_start = time.process_time()
+            children_start = resource.getrusage(resource.RUSAGE_CHILDREN)
+            report = run_mission(options)
         own_cpu = time.process_time() - cpu_start
         children = resource.getrusage(resource.RUSAGE_CHILDREN)
         drive_cpu = (children.ru_utime - children_start.ru_utime) + (children.ru_stime - children_start.ru_stime)
