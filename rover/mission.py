@@ -374,6 +374,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.max_time <= 0:
         raise ConfigError(f"--max-time must be positive, got {args.max_time}")
+    if not 0 < args.frame_dt <= 1.0:
+        raise ConfigError(f"--frame-dt must be within (0, 1] s, got {args.frame_dt}")
     options = MissionOptions(
         seed=args.seed, world_seed=args.world_seed, map_path=args.map_path, heights_path=args.heights_path,
         spawns_path=args.spawns_path, config_path=args.config, out_dir=args.out, video=not args.no_video,

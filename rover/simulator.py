@@ -305,6 +305,13 @@ class RoverSim:
         }
 
     def info(self) -> dict:
+        """The simulator's view, for harnesses (never sent on the wire).
+
+        Keys: ``time`` [s] simulated, ``frames``, ``dropped_commands``, ``ignored_events``,
+        ``samples_total``, ``samples_collected``, ``body`` (:class:`BodyState`: true pose and
+        velocity), ``applied`` / ``requested`` (:class:`Control` in effect / last received),
+        ``contact`` (the last physics step ended against a wall or boulder).
+        """
         return {
             "time": self.time,
             "frames": self.frames,

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from dataclasses import replace
 
 import cv2
@@ -93,3 +95,10 @@ def test_a_config_object_reaches_the_drive_process_and_the_report(tmp_path):
                                         progress=False, config=config))
     assert report["options"]["config"]["decision"]["max_speed"] == config.decision.max_speed
     assert load_config(tmp_path / "config.toml") == config
+
+
+def test_rover_mission_refuses_bad_options_by_name(tmp_path):
+    for flags, name in ((["--frame-dt", "0"], "--frame-dt"), (["--max-time", "-1"], "--max-time")):
+        result = subprocess.run([sys.executable, "-m", "rover.cli", "mission", "--out", str(tmp_path), *flags],
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and name in result.stderr
