@@ -41,7 +41,8 @@ def unity_paths() -> dict:
              "spawns_path": UNITY / "sample_spawn_points_xz.csv"}
     missing = [str(p) for p in paths.values() if not p.is_file()]
     if missing:
-        raise SystemExit(f"Unity world files not found: {', '.join(missing)} (set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)")
+        raise SystemExit(f"Unity world files not found: {', '.join(missing)} "
+                         "(set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)")
     return {k: str(v) for k, v in paths.items()}
 
 

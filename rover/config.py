@@ -133,7 +133,7 @@ class DecisionConfig:
     blocked_time: float = 3.0  # [s] throttle requested with < blocked_distance progress before "blocked"
     blocked_distance: float = 0.3  # [m]
     stop_delay: float = 0.25  # [s] the way ahead stays closed this long (or clearance < stop_distance) to stop
-    stop_turn_steer: float = -15.0  # [deg] turn-in-place direction from stop without regions (right keeps the wall left)
+    stop_turn_steer: float = -15.0  # [deg] turn-in-place side from stop without regions (right keeps the wall left)
     stop_turn_timeout: float = 9.0  # [s] turning in place without finding a way before "blocked"
     turn_stall_time: float = 1.5  # [s] turning in place without 10 deg of headway before "blocked"
     reverse_throttle: float = 0.6  # throttle magnitude when backing up
@@ -151,6 +151,7 @@ class DecisionConfig:
     rock_ignore_time: float = 60.0  # [s] a given-up rock is ignored this long
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
+    pickup_backout: float = 2.0  # [s] backing straight out after a pickup, before resuming
     # Exploration and paths on the rover's own map.
     stagnation_time: float = 4.0  # [s] without min_new_cells new navigable cells before seeking a frontier
     min_new_cells: int = 10  # [cells]
@@ -165,6 +166,8 @@ class DecisionConfig:
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
+    path_bend: float = 25.0  # [deg] a turn this sharp ends the straight run that sets the speed on a path
+    camera_trust: float = 4.0  # [m] on a path, a shorter camera clearance than this is not believed
     arrive_radius: float = 2.5  # [m] a path goal this close is reached
     replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
     goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
@@ -179,9 +182,10 @@ class DecisionConfig:
                     "beam_width", "go_beam_width", "bin_width", "pixel_density", "corridor_half_width",
                     "blocked_time", "blocked_distance", "stop_turn_timeout", "turn_stall_time", "reverse_throttle",
                     "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
-                    "rock_lost_time", "rock_merge_radius", "pickup_retry", "stagnation_time", "frontier_retry",
-                    "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead", "arrive_radius", "replan_interval", "goal_timeout",
-                    "home_radius", "return_by", "give_up_by")
+                    "rock_lost_time", "rock_merge_radius", "pickup_retry", "pickup_backout", "stagnation_time",
+                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead",
+                    "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
+                    "return_by", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")

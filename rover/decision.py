@@ -340,6 +340,7 @@ def _watch_progress(memory: NavigationMemory, s: Situation, command: Command) ->
 
 
 def _watch_turning(memory: NavigationMemory, s: Situation, command: Command) -> None:
+    """A turn in place that gains less than 10 deg in turn_stall_time is blocked (escalating the recovery)."""
     spinning = command.throttle == 0 and command.brake == 0 and abs(command.steer) >= MAX_STEER
     yaw = s.telemetry.yaw
     if not spinning or memory.turn_yaw is None or abs((yaw - memory.turn_yaw + 180.0) % 360.0 - 180.0) >= 10.0:
@@ -472,7 +473,7 @@ def _approach(memory: NavigationMemory, s: Situation) -> Command:
 
 
 def _pickup(memory: NavigationMemory, s: Situation) -> Command:
-    """Stop at the sample, send pickup only when near and stopped, wait the 10 s out, resume."""
+    """Stop at the sample, send pickup only when near and stopped, wait the 10 s out, back out, resume."""
     t, cfg = s.telemetry, s.config
     if t.picking_up:
         if memory.phase != "lifting":
@@ -482,6 +483,12 @@ def _pickup(memory: NavigationMemory, s: Situation) -> Command:
         yaw = math.radians(t.yaw)
         memory.collected.append((t.x + ARM_REACH * math.cos(yaw), t.y + ARM_REACH * math.sin(yaw)))
         memory.rock = None
+        memory.set_phase("backing", s.now)
+    if memory.phase == "backing":  # samples lie by walls: retrace the approach before turning anywhere
+        if s.now - memory.phase_since < cfg.pickup_backout:
+            return Command(throttle=-cfg.reverse_throttle)
+        if abs(t.speed) > cfg.stop_speed and s.now - memory.phase_since < cfg.pickup_backout + 2.0:
+            return Command(brake=cfg.brake)
         return _resume(memory, s)
     if not t.near_sample:
         if memory.rock is not None:
@@ -521,7 +528,12 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
             return turn_in_place(error)
         memory.set_phase("", s.now)
     steer = float(np.clip(error, -MAX_STEER, MAX_STEER))
-    clearance = max(s.clearance, cfg.stop_distance + 1.0) if abs(error) < 5.0 else s.clearance
+    run = planning.straight_run(memory.path, s.position, memory.path_index, cfg.lookahead, cfg.path_bend)
+    if memory.mode is Mode.HOME:
+        run = min(run, math.hypot(goal_centre[0] - s.telemetry.x, goal_centre[1] - s.telemetry.y))
+    # The path is planned clear of walls, so its straight run sets the pace; the camera can still
+    # slow the rover for what the map lacks, but not below a walking pace in a badly lit canyon.
+    clearance = min(run + cfg.stop_distance, max(s.clearance, cfg.camera_trust))
     return drive(cfg, s.telemetry.speed, steer, target_speed(cfg, clearance, steer))
 
 

@@ -158,3 +158,20 @@ def pursuit_point(path: np.ndarray, position: tuple[float, float], lookahead: fl
     beyond = np.nonzero(gaps[closest:] >= lookahead)[0]
     ahead = closest + int(beyond[0]) if beyond.size else len(rest) - 1
     return rest[ahead], start_index + closest
+
+
+def straight_run(path: np.ndarray, position: tuple[float, float], start_index: int, lookahead: float,
+                 bend: float) -> float:
+    """[m] How far the path ahead runs straight: distance to the first point past ``lookahead``
+    whose bearing from ``position`` turns more than ``bend`` [deg] from the pursuit point's,
+    or to the path's end."""
+    rest = path[start_index:]
+    offsets = rest - np.asarray(position, np.float64)
+    dists = np.hypot(offsets[:, 0], offsets[:, 1])
+    ahead = np.flatnonzero(dists >= lookahead)
+    if ahead.size == 0:
+        return float(dists[-1])
+    bearings = np.arctan2(offsets[ahead, 1], offsets[ahead, 0])
+    turn = np.abs((bearings - bearings[0] + math.pi) % (2 * math.pi) - math.pi)
+    bent = np.flatnonzero(turn > math.radians(bend))
+    return float(dists[ahead[bent[0]]] if bent.size else dists[-1])

@@ -332,6 +332,10 @@ def test_pickup_sequence_brakes_until_stopped_picks_once_waits_and_resumes():
     waiting = [rig.step(speed=0.0, near_sample=True, picking_up=True) for _ in range(100)]  # the 10 s
     assert not any(c.pickup for c in waiting)
     assert all(c.throttle == 0 for c in waiting)
+    backing = [rig.step(speed=-0.5, sample_count=5) for _ in range(int(CONFIG.pickup_backout / 0.1) - 1)]
+    assert rig.mode is Mode.PICKUP and all(c.throttle < 0 and c.steer == 0 for c in backing)
+    rig.step(speed=-0.5, sample_count=5)
+    rig.step(speed=-0.5, sample_count=5)  # brakes the reverse out
     resumed = rig.step(speed=0.0, sample_count=5)
     assert rig.mode is Mode.FORWARD and resumed.throttle > 0
     assert len(rig.state.navigation.collected) == 1

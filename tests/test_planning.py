@@ -133,3 +133,11 @@ def test_pursuit_point_is_lookahead_ahead_and_never_slides_back():
     assert index >= 5
     point, _ = planning.pursuit_point(path, (19.0, 0.5), 3.0, start_index=15)
     assert point[0] == pytest.approx(19.5)  # the end of the path
+
+
+def test_straight_run_ends_at_the_first_bend_or_the_path_end():
+    straight = planning.cell_centres([(x, 0) for x in range(30)])
+    assert planning.straight_run(straight, (0.5, 0.5), 0, 2.5, 25.0) == pytest.approx(29.0)
+    elbow = planning.cell_centres([(x, 0) for x in range(10)] + [(9, y) for y in range(1, 15)])
+    run = planning.straight_run(elbow, (0.5, 0.5), 0, 2.5, 25.0)
+    assert 9.0 <= run <= 11.0
