@@ -76,7 +76,8 @@ class LegacyClient:
     def connect(self) -> None:
         """Open the websocket, check the 101 like websocket-sharp, read OPEN, send the ``2`` ping."""
         self._ws = websocket.create_connection(
-            self.url, timeout=self.timeout, suppress_origin=True, enable_multithread=True)
+            self.url, timeout=self.timeout, suppress_origin=True, enable_multithread=True,
+            skip_utf8_validation=True)  # websocket-client checks UTF-8 in pure Python: ~8 ms a reply
         self.handshake_headers = {k.lower(): v for k, v in (self._ws.getheaders() or {}).items()}
         for name in ("sec-websocket-protocol", "sec-websocket-extensions"):
             if name in self.handshake_headers:
