@@ -354,7 +354,7 @@ class WorldMap:
             seen = np.flatnonzero(total)
             share = nav[seen] / total[seen]
             self._planes[2].reshape(-1)[seen + low] += share
-            self._planes[0].reshape(-1)[seen + low] += 1.0 - share
+            self._planes[0].reshape(-1)[seen + low] += self.mapping.obstacle_weight * (1.0 - share)
         for x, y in perception.rocks_world:
             self.add_rock(x, y)
 

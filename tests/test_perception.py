@@ -169,7 +169,7 @@ def test_extreme_tilt_is_not_mapped(dataset_dir):
 
 
 def test_world_map_accumulates_shares_not_overwrites():
-    world = WorldMap(10, MappingConfig(world_size=10))
+    world = WorldMap(10, MappingConfig(world_size=10, obstacle_weight=1.0))
     cell = 3 * 10 + 4  # (x 4, y 3)
 
     def frame(nav: int, obs: int) -> Perception:
@@ -186,6 +186,16 @@ def test_world_map_accumulates_shares_not_overwrites():
     assert world.known_mask().sum() == 1
 
     assert np.array_equal(navigable_cells(world.image()), world.navigable_mask())
+
+
+def test_obstacle_votes_are_weighted_against_navigable_ones():
+    world = WorldMap(10, MappingConfig(world_size=10, obstacle_weight=0.3))
+    empty = np.empty(0)
+    cell = 5 * 10 + 2
+    world.add(Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
+                         nav_cells=np.full(1, cell), obs_cells=np.full(3, cell)))  # 0.25 navigable
+    assert world.evidence[5, 2, 0] == pytest.approx(0.3 * 0.75)
+    assert world.navigable_mask()[5, 2]  # 0.25 >= 0.225: a shadowed floor cell stays floor
 
 
 def test_world_map_image_matches_masks_on_random_evidence():
