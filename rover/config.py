@@ -137,8 +137,10 @@ class DecisionConfig:
     # Blocked detection and recovery.
     blocked_time: float = 3.0  # [s] throttle requested with < blocked_distance progress before "blocked"
     blocked_distance: float = 0.3  # [m]
-    stop_turn_steer: float = -15.0  # [deg] turn-in-place direction from stop (right keeps the wall left)
+    stop_delay: float = 0.25  # [s] the way ahead stays closed this long (or clearance < stop_distance) to stop
+    stop_turn_steer: float = -15.0  # [deg] turn-in-place side from stop without regions (right keeps the wall left)
     stop_turn_timeout: float = 9.0  # [s] turning in place without finding a way before "blocked"
+    turn_stall_time: float = 1.5  # [s] turning in place without 10 deg of headway before "blocked"
     reverse_throttle: float = 0.6  # throttle magnitude when backing up
     recovery_reverse: tuple[float, ...] = (1.0, 1.5, 2.5)  # [s] back-up time per escalation level
     recovery_turn: tuple[float, ...] = (1.5, 2.0, 4.0)  # [s] turn-in-place time per level
@@ -154,39 +156,50 @@ class DecisionConfig:
     rock_ignore_time: float = 60.0  # [s] a given-up rock is ignored this long
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
+    pickup_backout: float = 2.0  # [s] backing straight out after a pickup, before resuming
     # Exploration and paths on the rover's own map.
-    stagnation_time: float = 8.0  # [s] without min_new_cells new known cells before seeking a frontier
+    stagnation_time: float = 4.0  # [s] without min_new_cells new navigable cells before seeking a frontier
     min_new_cells: int = 10  # [cells]
+    revisit_age: float = 15.0  # [s] ground first crossed longer ago than this is old ground
     frontier_retry: float = 10.0  # [s] crawl this long after a search that found no frontier
     frontier_min_cells: int = 3  # [cells] smallest frontier cluster worth a visit
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
+    explore_radius: float = 5.0  # [m] passable ground farther than this from the rover's track is unexplored
+    search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
+    passable_share: float = 0.15  # share of a cell's evidence that must be navigable for paths through it
+    min_evidence: float = 0.5  # [frames] evidence below which a cell still counts as unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
-    arrive_radius: float = 1.5  # [m] a path goal this close is reached
+    path_bend: float = 25.0  # [deg] a turn this sharp ends the straight run that sets the speed on a path
+    camera_trust: float = 4.0  # [m] on a path, a shorter camera clearance than this is not believed
+    arrive_radius: float = 2.5  # [m] a path goal this close is reached
     replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
     goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
     home_radius: float = 2.0  # [m] stop this close to the start
-    return_by: float = 1.0e9  # [s] mission time after which the rover heads home regardless
+    return_by: float = 470.0  # [s] mission time after which the rover heads home once every sample is aboard
+    give_up_by: float = 800.0  # [s] mission time after which it heads home whatever is left
 
     def __post_init__(self):
         positive = ("throttle", "max_speed", "creep_speed", "decel", "stop_speed", "near_range", "ring_depth",
                     "beam_width", "go_beam_width", "bin_width", "pixel_density", "corridor_half_width",
-                    "blocked_time", "blocked_distance", "stop_turn_timeout", "reverse_throttle",
+                    "blocked_time", "blocked_distance", "stop_turn_timeout", "turn_stall_time", "reverse_throttle",
                     "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
-                    "rock_lost_time", "rock_merge_radius", "pickup_retry", "stagnation_time", "frontier_retry",
-                    "wall_margin", "lookahead", "arrive_radius", "replan_interval", "goal_timeout",
-                    "home_radius", "return_by")
+                    "rock_lost_time", "rock_merge_radius", "pickup_retry", "pickup_backout", "stagnation_time",
+                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead",
+                    "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
+                    "return_by", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")
         for name in ("throttle_gain", "brake", "brake_gain", "stop_distance", "rock_ignore_time", "wall_weight",
-                     "explored_radius"):
+                     "explored_radius", "stop_delay", "min_evidence"):
             _require(getattr(self, name) >= 0, f"decision.{name} must not be negative")
         _require(0 <= self.turn_slowdown < 1, "decision.turn_slowdown must be within [0, 1)")
         _require(0 < self.bin_fill <= 1, "decision.bin_fill must be within (0, 1]")
+        _require(0 < self.passable_share <= 1, "decision.passable_share must be within (0, 1]")
         _require(self.creep_speed <= self.max_speed, "decision.creep_speed exceeds decision.max_speed")
         _require(self.approach_speed <= self.max_speed, "decision.approach_speed exceeds decision.max_speed")
         _require(self.ring_depth < self.near_range, "decision.ring_depth must be below decision.near_range")
@@ -205,6 +218,7 @@ class DecisionConfig:
         _require(self.frontier_min_cells >= 1, "decision.frontier_min_cells must be at least 1")
         _require(self.path_turn_done < self.path_turn_angle,
                  "decision.path_turn_done must be below decision.path_turn_angle")
+        _require(self.return_by <= self.give_up_by, "decision.return_by exceeds decision.give_up_by")
 
 
 @dataclass(frozen=True)
