@@ -87,7 +87,7 @@ class Controller:
             "yaw": None if telemetry is None else telemetry.yaw,
             "speed": None if telemetry is None else telemetry.speed,
             "samples_total": state.samples_total,
-            "samples_located": len(state.rocks_located),
+            "samples_located": supporting_functions.rocks_located(state.rocks_located, state.sample_positions),
             "samples_collected": state.samples_collected,
             "bad_telemetry": self.bad_telemetry,
         }

@@ -489,3 +489,11 @@ def test_drive_argument_errors_exit_2_naming_the_option(calibration_dir, args, m
     assert result.returncode == 2
     assert message in result.stderr
     assert "WARN" not in result.stderr  # no OpenCV noise
+
+
+def test_status_counts_located_samples_not_rock_sightings():
+    """Two sightings of one sample and a stray detection locate one sample of two (3 m rule)."""
+    controller = Controller(Config())
+    controller.state.sample_positions = ((50.0, 60.0), (120.0, 30.0))
+    controller.state.rocks_located = [(51.0, 61.0), (49.5, 58.2), (80.0, 80.0)]
+    assert controller.status()["samples_located"] == 1
