@@ -30,8 +30,8 @@ from rover import decision
 from rover.config import Config
 from rover.controller import Controller
 from rover.perception import Perceiver, Pose
-from rover.protocol import format_n2, format_n4, parse_telemetry
-from rover.recording import read_recording
+from rover.protocol import parse_telemetry
+from rover.recording import frame_telemetry, read_recording
 from rover.state import RoverState
 from rover.supporting_functions import InsetRenderer
 
@@ -41,15 +41,7 @@ SAMPLES = ((102.95, 96.36), (61.86, 105.154), (76.47, 78.364), (109.78, 89.84), 
 
 def payload(frame, jpeg: bytes) -> dict:
     """A telemetry message as the simulator sends it (N4 strings, base64 JPEG)."""
-    n4 = format_n4
-    return {
-        "steering_angle": n4(frame.steering_angle), "throttle": n4(frame.throttle), "brake": n4(frame.brake),
-        "speed": n4(frame.speed), "position": f"{n4(frame.x)};{n4(frame.y)}", "pitch": n4(frame.pitch),
-        "yaw": n4(frame.yaw), "roll": n4(frame.roll), "near_sample": "0", "picking_up": "0",
-        "sample_count": str(len(SAMPLES)), "samples_x": ";".join(format_n2(x) for x, _ in SAMPLES),
-        "samples_y": ";".join(format_n2(y) for _, y in SAMPLES),
-        "image": base64.b64encode(jpeg).decode("ascii"),
-    }
+    return frame_telemetry(frame, jpeg, SAMPLES)
 
 
 class StarterBaseline:

@@ -10,7 +10,6 @@ strings) and prints the round-trip latency percentiles and the resulting frames 
 from __future__ import annotations
 
 import argparse
-import base64
 import re
 import signal
 import subprocess
@@ -21,22 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from rover.legacy_client import LegacyClient
-from rover.protocol import format_n2, format_n4
-from rover.recording import read_recording
+from rover.recording import frame_telemetry, read_recording
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def payload(frame, jpeg: bytes) -> dict:
-    n4 = format_n4
-    return {
-        "steering_angle": n4(frame.steering_angle), "throttle": n4(frame.throttle), "brake": n4(frame.brake),
-        "speed": n4(frame.speed), "position": f"{n4(frame.x)};{n4(frame.y)}", "pitch": n4(frame.pitch),
-        "yaw": n4(frame.yaw), "roll": n4(frame.roll), "near_sample": "0", "picking_up": "0",
-        "sample_count": "6", "samples_x": ";".join(format_n2(v) for v in (10, 20, 30, 40, 50, 60)),
-        "samples_y": ";".join(format_n2(v) for v in (15, 25, 35, 45, 55, 65)),
-        "image": base64.b64encode(jpeg).decode("ascii"),
-    }
+    """A telemetry message as the simulator sends it, six samples remaining."""
+    return frame_telemetry(frame, jpeg, list(zip((10, 20, 30, 40, 50, 60), (15, 25, 35, 45, 55, 65))))
 
 
 def main() -> int:

@@ -13,6 +13,7 @@ import binascii
 import math
 import numbers
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -270,6 +271,37 @@ def parse_telemetry(data: object) -> Telemetry:
         culture=position_culture(data["position"]),
         **angles,
     )
+
+
+def encode_telemetry(*, steering_angle: float, throttle: float, brake: float, speed: float, x: float, y: float,
+                     pitch: float, yaw: float, roll: float, near_sample: bool, picking_up: bool,
+                     samples: Sequence[tuple[float, float]], image: str, time: float | None = None,
+                     culture: str = "en") -> dict[str, str]:
+    """The telemetry wire dict the simulator writes (sim-facts §5): the inverse of :func:`parse_telemetry`.
+
+    N4 numbers and N2 sample positions in ``culture``, positions and samples joined by ';', keys
+    in the simulator's order; ``image`` is the base64 JPEG; ``time`` is the headless simulator's
+    extra clock field, left out when None.
+    """
+    payload = {
+        "steering_angle": format_n4(steering_angle, culture),
+        "throttle": format_n4(throttle, culture),
+        "brake": format_n4(brake, culture),
+        "speed": format_n4(speed, culture),
+        "position": f"{format_n4(x, culture)};{format_n4(y, culture)}",
+        "pitch": format_n4(pitch, culture),
+        "yaw": format_n4(yaw, culture),
+        "roll": format_n4(roll, culture),
+        "near_sample": "1" if near_sample else "0",
+        "picking_up": "1" if picking_up else "0",
+        "sample_count": str(len(samples)),
+        "samples_x": ";".join(format_n2(sx, culture) for sx, _ in samples),
+        "samples_y": ";".join(format_n2(sy, culture) for _, sy in samples),
+        "image": image,
+    }
+    if time is not None:
+        payload["time"] = format_n4(time, culture)
+    return payload
 
 
 def _command_number(name: str, value: float, culture: str) -> str:

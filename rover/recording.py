@@ -10,9 +10,11 @@ the final simulator writes, flushing each row so that a crash loses nothing.
 
 from __future__ import annotations
 
+import base64
 import logging
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path, PureWindowsPath
@@ -20,7 +22,7 @@ from pathlib import Path, PureWindowsPath
 import cv2
 import numpy as np
 
-from rover.protocol import IMAGE_SHAPE, Telemetry, parse_general_number
+from rover.protocol import IMAGE_SHAPE, Telemetry, encode_telemetry, parse_general_number
 
 log = logging.getLogger(__name__)
 
@@ -235,3 +237,13 @@ def _encode_jpeg(image: np.ndarray) -> bytes:
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buffer.tobytes()
+
+
+def frame_telemetry(frame: RecordedFrame, jpeg: bytes, samples: Sequence[tuple[float, float]] = (),
+                    culture: str = "en") -> dict[str, str]:
+    """The telemetry message the simulator would have sent for a recorded frame (for replays and tests)."""
+    return encode_telemetry(
+        steering_angle=frame.steering_angle, throttle=frame.throttle, brake=frame.brake, speed=frame.speed,
+        x=frame.x, y=frame.y, pitch=frame.pitch, yaw=frame.yaw, roll=frame.roll, near_sample=False,
+        picking_up=False, samples=samples, image=base64.b64encode(jpeg).decode("ascii"), culture=culture)
+

@@ -41,7 +41,7 @@ import numpy as np
 
 from rover.camera import CameraModel, Renderer, camera_pose
 from rover.dynamics import BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn, transition
-from rover.protocol import format_n2, format_n4
+from rover.protocol import encode_telemetry
 from rover.supporting_functions import encode_jpeg_b64
 from rover.world import World
 
@@ -281,28 +281,17 @@ class RoverSim:
         return self.renderer.render(camera_pose(self.body, self.params), visible)
 
     def _telemetry(self) -> dict:
-        n4 = self.culture
         body = self.body
         speed = 0.0 if self.pickup is not None else reported_speed(body, self.params)
         remaining = self.remaining_samples()
         self.last_frame = self.render()
-        return {
-            "steering_angle": format_n4(self.applied.steer, n4),
-            "throttle": format_n4(self.applied.throttle, n4),
-            "brake": format_n4(self.applied.brake, n4),
-            "speed": format_n4(speed, n4),
-            "position": f"{format_n4(body.x, n4)};{format_n4(body.z, n4)}",
-            "pitch": format_n4(body.pitch % 360.0, n4),
-            "yaw": format_n4(body.yaw % 360.0, n4),
-            "roll": format_n4(body.roll % 360.0, n4),
-            "near_sample": "1" if self.near_sample else "0",
-            "picking_up": "1" if self.picking_up else "0",
-            "sample_count": str(len(remaining)),
-            "samples_x": ";".join(format_n2(s.x, n4) for s in remaining),
-            "samples_y": ";".join(format_n2(s.z, n4) for s in remaining),
-            "image": encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality),
-            "time": format_n4(self.time, n4),
-        }
+        return encode_telemetry(
+            steering_angle=self.applied.steer, throttle=self.applied.throttle, brake=self.applied.brake,
+            speed=speed, x=body.x, y=body.z, pitch=body.pitch % 360.0, yaw=body.yaw % 360.0,
+            roll=body.roll % 360.0, near_sample=self.near_sample, picking_up=self.picking_up,
+            samples=[(sample.x, sample.z) for sample in remaining],
+            image=encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality), time=self.time,
+            culture=self.culture)
 
     def info(self) -> dict:
         """The simulator's view, for harnesses (never sent on the wire).

@@ -11,7 +11,7 @@ from rover.protocol import (
     MAX_ABS_VALUE, TELEMETRY_FIELDS, Command, Telemetry, TelemetryError, encode_command, format_n2, format_n4,
     parse_general_number, parse_number, parse_telemetry,
 )
-from rover.recording import read_recording
+from rover.recording import frame_telemetry, read_recording
 
 SAMPLES = ((97.44, 104.56, 109.78), (74.65, 80.78, 89.84))
 
@@ -23,16 +23,7 @@ def frames(dataset_dir):
 
 def _payload(frame, culture="en", samples=SAMPLES) -> dict:
     """A telemetry message as the simulator would send it for a recorded frame."""
-    n4 = lambda value: format_n4(value, culture)  # noqa: E731
-    return {
-        "steering_angle": n4(frame.steering_angle), "throttle": n4(frame.throttle), "brake": n4(frame.brake),
-        "speed": n4(frame.speed), "position": f"{n4(frame.x)};{n4(frame.y)}", "pitch": n4(frame.pitch),
-        "yaw": n4(frame.yaw), "roll": n4(frame.roll), "near_sample": "0", "picking_up": "0",
-        "sample_count": str(len(samples[0])),
-        "samples_x": ";".join(format_n2(v, culture) for v in samples[0]),
-        "samples_y": ";".join(format_n2(v, culture) for v in samples[1]),
-        "image": base64.b64encode(frame.image_path.read_bytes()).decode(),
-    }
+    return frame_telemetry(frame, frame.image_path.read_bytes(), list(zip(*samples)), culture)
 
 
 @pytest.fixture(scope="module")

@@ -31,8 +31,8 @@ from hypothesis import strategies as st
 from rover.config import Config
 from rover.controller import Controller, guard_pickup
 from rover.legacy_client import FRAGMENT_BYTES, LegacyClient
-from rover.protocol import Command, format_n2, format_n4, parse_telemetry
-from rover.recording import read_recording
+from rover.protocol import Command, parse_telemetry
+from rover.recording import frame_telemetry, read_recording
 from rover.simulator import parse_dotnet_float
 
 COMMAND_KEYS = {"throttle", "brake", "steering_angle", "inset_image1", "inset_image2"}
@@ -105,20 +105,7 @@ def server(tmp_path_factory, ground_truth_path):
 
 def telemetry(frame, jpeg: bytes, culture: str = "en", **overrides) -> dict:
     """A telemetry payload as the simulator writes it: N4 strings in ``culture``, ';' separators."""
-    def n4(value):
-        return format_n4(value, culture)
-
-    payload = {
-        "steering_angle": n4(frame.steering_angle), "throttle": n4(frame.throttle), "brake": n4(frame.brake),
-        "speed": n4(frame.speed), "position": f"{n4(frame.x)};{n4(frame.y)}",
-        "pitch": n4(frame.pitch), "yaw": n4(frame.yaw), "roll": n4(frame.roll),
-        "near_sample": "0", "picking_up": "0", "sample_count": str(len(SAMPLES)),
-        "samples_x": ";".join(format_n2(x, culture) for x, _ in SAMPLES),
-        "samples_y": ";".join(format_n2(z, culture) for _, z in SAMPLES),
-        "image": base64.b64encode(jpeg).decode("ascii"),
-    }
-    payload.update(overrides)
-    return payload
+    return {**frame_telemetry(frame, jpeg, SAMPLES, culture), **overrides}
 
 
 def assert_command(event: str, data: dict, culture: str = "en") -> None:
