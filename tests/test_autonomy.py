@@ -89,3 +89,23 @@ def test_rover_picks_up_a_sample_placed_in_its_way_and_drives_on(world):
     body = sim.body
     assert math.dist((body.x, body.z), placed.start) > 3.0  # it went to the sample
     assert controller.state.navigation.mode is not Mode.PICKUP  # and resumed afterwards
+
+
+def test_rover_with_every_sample_aboard_plans_home_and_stops_within_3_m_of_the_start(world):
+    placed, seed = _world_with_one_sample_ahead(world, 1, 6.0)
+    sim = RoverSim(placed, SimParams(sample_count=1))
+    telemetry, _ = sim.reset(seed=seed)
+    config = Config()
+    config = dataclasses.replace(config, decision=dataclasses.replace(config.decision, return_by=30.0))
+    controller = Controller(config, ground_truth=placed.ground_truth)
+    modes = set()
+
+    def settled(info) -> bool:
+        return controller.state.navigation.mode is Mode.DONE and info["body"].horizontal_speed < 0.01
+
+    for info in drive(sim, controller, telemetry, until=90.0, stop=settled):
+        modes.add(controller.state.navigation.mode)
+    assert info["samples_collected"] == 1
+    assert Mode.HOME in modes and controller.state.navigation.mode is Mode.DONE
+    assert math.dist((sim.body.x, sim.body.z), placed.start) <= 3.0
+    assert info["time"] < 90.0
