@@ -164,7 +164,7 @@ class DecisionConfig:
     frontier_retry: float = 10.0  # [s] crawl this long after a search that found no frontier
     frontier_min_cells: int = 3  # [cells] smallest frontier cluster worth a visit
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
-    explore_radius: float = 5.0  # [m] passable ground farther than this from the rover's track is unexplored
+    explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
     passable_share: float = 0.15  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 0.5  # [frames] evidence below which a cell still counts as unexplored
