@@ -158,8 +158,8 @@ def format_snippet(grid: GridCalibration, config: PerceptionConfig, rock=None) -
     lines = [
         "# rover calibrate: 1 m grid square straight ahead (near-left, near-right, far-right, far-left)",
         f"# transverse lines at rows {grid.near_row:.2f} and {grid.far_row:.2f}; longitudinal lines "
-        f"u = {grid.left_line[0]:.3f}·v + {grid.left_line[1]:.1f} and u = {grid.right_line[0]:.3f}·v + "
-        f"{grid.right_line[1]:.1f}",
+        f"u = {grid.left_line[0]:.3f}·v {grid.left_line[1]:+.1f} and u = {grid.right_line[0]:.3f}·v "
+        f"{grid.right_line[1]:+.1f}",
         f"# implied (horizon at the image centre): camera {grid.camera_height:.4f} m above the floor, "
         f"focal length {grid.focal_px:.1f} px, near line {grid.near_distance:.3f} m ahead of the camera",
         "[perception]",
