@@ -142,9 +142,10 @@ class DecisionConfig:
     stop_turn_timeout: float = 9.0  # [s] turning in place without finding a way before "blocked"
     turn_stall_time: float = 1.5  # [s] turning in place without 10 deg of headway before "blocked"
     reverse_throttle: float = 0.6  # throttle magnitude when backing up
-    recovery_reverse: tuple[float, ...] = (1.0, 1.5, 2.5)  # [s] back-up time per escalation level
-    recovery_turn: tuple[float, ...] = (1.5, 2.0, 4.0)  # [s] turn-in-place time per level
-    recovery_steer: tuple[float, ...] = (-15.0, 15.0, -15.0)  # [deg] turn direction per level
+    recovery_reverse: tuple[float, ...] = (1.0, 1.5, 2.5, 2.0, 2.0)  # [s] back-up time per escalation level
+    recovery_reverse_steer: tuple[float, ...] = (0.0, 0.0, 0.0, 15.0, -15.0)  # [deg] steer while backing up
+    recovery_turn: tuple[float, ...] = (1.5, 2.0, 4.0, 1.5, 1.5)  # [s] turn-in-place time per level
+    recovery_steer: tuple[float, ...] = (-15.0, 15.0, -15.0, -15.0, 15.0)  # [deg] turn direction per level
     recovery_window: float = 20.0  # [s] a new block this soon after the last recovery escalates
     # Samples.
     rock_range: float = 10.0  # [m] rocks seen farther away are ignored
@@ -166,7 +167,7 @@ class DecisionConfig:
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
     explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
-    passable_share: float = 0.15  # share of a cell's evidence that must be navigable for paths through it
+    passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 0.5  # [frames] evidence below which a cell still counts as unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
@@ -208,9 +209,10 @@ class DecisionConfig:
         _require(self.stop_speed < 0.316, "decision.stop_speed must be below 0.316 m/s, or turning in place "
                                           "never starts")
         _require(abs(self.stop_turn_steer) > 0, "decision.stop_turn_steer must not be 0")
-        levels = {len(self.recovery_reverse), len(self.recovery_turn), len(self.recovery_steer)}
-        _require(len(levels) == 1 and self.recovery_reverse,
-                 "decision.recovery_reverse, recovery_turn and recovery_steer need the same non-zero length")
+        levels = {len(self.recovery_reverse), len(self.recovery_reverse_steer), len(self.recovery_turn),
+                  len(self.recovery_steer)}
+        _require(len(levels) == 1 and self.recovery_reverse, "decision.recovery_reverse, recovery_reverse_steer, "
+                 "recovery_turn and recovery_steer need the same non-zero length")
         _require(all(v >= 0 for v in (*self.recovery_reverse, *self.recovery_turn)),
                  "decision.recovery_reverse / recovery_turn must not be negative")
         _require(all(v != 0 for v in self.recovery_steer), "decision.recovery_steer entries must not be 0")

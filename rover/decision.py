@@ -426,13 +426,14 @@ def _stop_turn_side(memory: NavigationMemory, s: Situation) -> float:
 
 
 def _blocked(memory: NavigationMemory, s: Situation) -> Command:
-    """Escalating recovery: back up, settle, turn in place (side and length by level), then resume."""
+    """Escalating recovery: back up (straight, then curving), settle, turn in place (side and length by
+    level), then resume."""
     cfg = s.config
     level = memory.recovery_level
     elapsed = s.now - memory.phase_since
     if memory.phase == "reverse":
-        if elapsed < cfg.recovery_reverse[level]:
-            return Command(throttle=-cfg.reverse_throttle)
+        if elapsed < cfg.recovery_reverse[level]:  # the later levels back out on a curve (wedged straight)
+            return Command(throttle=-cfg.reverse_throttle, steer=cfg.recovery_reverse_steer[level])
         memory.set_phase("settle", s.now)
         elapsed = 0.0
     if memory.phase == "settle":
