@@ -209,10 +209,15 @@ def turn_in_place(steer: float) -> Command:
     return Command(steer=math.copysign(MAX_STEER, steer))
 
 
+def angle_between(to: float, frm: float) -> float:
+    """[deg] The turn from heading ``frm`` to heading ``to`` [deg], wrapped to [-180, 180), left positive."""
+    return (to - frm + 180.0) % 360.0 - 180.0
+
+
 def heading_error(position: tuple[float, float], yaw: float, point) -> float:
-    """[deg] Bearing of ``point`` relative to the heading ``yaw`` [deg], in (-180, 180], left positive."""
+    """[deg] Bearing of ``point`` relative to the heading ``yaw`` [deg] (as :func:`angle_between`)."""
     bearing = math.degrees(math.atan2(point[1] - position[1], point[0] - position[0]))
-    return (bearing - yaw + 180.0) % 360.0 - 180.0
+    return angle_between(bearing, yaw)
 
 
 def own_map(worldmap: WorldMap, passable_share: float = 0.5,
@@ -343,7 +348,7 @@ def _watch_turning(memory: NavigationMemory, s: Situation, command: Command) -> 
     """A turn in place that gains less than 10 deg in turn_stall_time is blocked (escalating the recovery)."""
     spinning = command.throttle == 0 and command.brake == 0 and abs(command.steer) >= MAX_STEER
     yaw = s.telemetry.yaw
-    if not spinning or memory.turn_yaw is None or abs((yaw - memory.turn_yaw + 180.0) % 360.0 - 180.0) >= 10.0:
+    if not spinning or memory.turn_yaw is None or abs(angle_between(yaw, memory.turn_yaw)) >= 10.0:
         memory.turn_yaw, memory.turn_time = (yaw if spinning else None), s.now
         return
     if s.now - memory.turn_time > s.config.turn_stall_time:
