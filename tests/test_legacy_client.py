@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import hashlib
 import json
 import socket
@@ -93,19 +94,25 @@ def peer():
     peer.close()
 
 
-def _open(peer: RawPeer) -> LegacyClient:
+@contextlib.contextmanager
+def connected_client(peer: RawPeer):
+    """A LegacyClient through its handshake with ``peer``; the peer hangs up first on exit, so the
+    client's close does not wait for a close frame."""
     client = LegacyClient("127.0.0.1", peer.port, timeout=5)
     opener = threading.Thread(target=client.connect)
     opener.start()
     assert peer.connected.wait(5)
     peer.send_text('0{"sid":"abc","upgrades":[],"pingInterval":25000,"pingTimeout":20000}')
     opener.join(5)
-    return client
+    try:
+        yield client
+    finally:
+        peer.close()
+        client.close()
 
 
 def test_handshake_like_websocket_sharp_and_client_ping(peer):
-    client = _open(peer)
-    try:
+    with connected_client(peer) as client:
         request = peer.request.lower()
         assert request.startswith("get /socket.io/?eio=4&transport=websocket http/1.1")
         assert "sec-websocket-version: 13" in request
@@ -113,14 +120,10 @@ def test_handshake_like_websocket_sharp_and_client_ping(peer):
             assert absent not in request
         assert client.sid == "abc"
         assert peer.read_message() == "2"  # the client pings first, and never sends "40"
-    finally:
-        peer.close()  # the peer hangs up first, so the client's close does not wait for a close frame
-        client.close()
 
 
 def test_events_go_out_as_masked_1016_byte_fragments(peer):
-    client = _open(peer)
-    try:
+    with connected_client(peer) as client:
         assert peer.read_message() == "2"
         payload = {"image": "A" * 3000, "note": "größe"}
         client.send_event("telemetry", payload)
@@ -132,14 +135,10 @@ def test_events_go_out_as_masked_1016_byte_fragments(peer):
         assert [f[0] for f in fragments] == [0] * (len(fragments) - 1) + [1]
         assert all(len(f[3]) == FRAGMENT_BYTES for f in fragments[:-1])
         assert all(f[2] for f in peer.frames)  # every client frame is masked
-    finally:
-        peer.close()  # the peer hangs up first, so the client's close does not wait for a close frame
-        client.close()
 
 
 def test_receive_answers_pings_and_ignores_what_the_simulator_ignores(peer):
-    client = _open(peer)
-    try:
+    with connected_client(peer) as client:
         assert peer.read_message() == "2"
         for packet in ('40{"sid":"xyz"}', "40", "3", "2", "1", "6", "41", '42/other,7["data",{"a":"1"}]'):
             peer.send_text(packet)
@@ -151,19 +150,16 @@ def test_receive_answers_pings_and_ignores_what_the_simulator_ignores(peer):
         assert client.receive_event() == ("manual", {})
         with pytest.raises(TimeoutError):
             client.receive_event(timeout=0.2)
-    finally:
-        peer.close()  # the peer hangs up first, so the client's close does not wait for a close frame
-        client.close()
 
 
 @pytest.mark.parametrize("packet", ['42["data","not an object"]', '42[1,{}]', '42["a",{},{}]', "42[]", "42"])
 def test_a_malformed_event_drops_the_connection_like_the_simulator(peer, packet):
-    client = _open(peer)
-    peer.send_text(packet)
-    with pytest.raises(LegacyProtocolError):
-        client.receive_event()
-    with pytest.raises(ConnectionError):
-        client.send_event("telemetry", {})
+    with connected_client(peer) as client:
+        peer.send_text(packet)
+        with pytest.raises(LegacyProtocolError):
+            client.receive_event()
+        with pytest.raises(ConnectionError):
+            client.send_event("telemetry", {})
 
 
 @pytest.mark.parametrize("header", ["Sec-WebSocket-Extensions: permessage-deflate", "Sec-WebSocket-Protocol: chat",
