@@ -108,7 +108,13 @@ def unmask(data: bytes, mask, length: int | None = None, offset: int = 0) -> byt
 
 
 def use_fast_websocket_unmasking() -> None:
-    """Make eventlet's websocket use :func:`unmask` (process-wide; idempotent; same results)."""
+    """Make eventlet's websocket use :func:`unmask` (process-wide; idempotent; same results).
+
+    eventlet's own function stays reachable as ``RFC6455WebSocket.eventlet_apply_mask``, so the
+    two can be compared in any process.
+    """
     from eventlet.websocket import RFC6455WebSocket
 
+    if "eventlet_apply_mask" not in vars(RFC6455WebSocket):
+        RFC6455WebSocket.eventlet_apply_mask = vars(RFC6455WebSocket)["_apply_mask"]
     RFC6455WebSocket._apply_mask = staticmethod(unmask)

@@ -181,9 +181,9 @@ def test_fast_unmasking_equals_eventlets_byte_loop():
         from eventlet.websocket import RFC6455WebSocket
     from rover.sio_compat import unmask
 
-    reference = RFC6455WebSocket.__dict__["_apply_mask"].__func__
-    if reference is unmask:
-        pytest.skip("eventlet already patched in this process")
+    slots = vars(RFC6455WebSocket)
+    reference = slots.get("eventlet_apply_mask", slots["_apply_mask"]).__func__
+    assert reference is not unmask
     rng = np.random.default_rng(7)
     for size in (0, 1, 3, 4, 5, 1016, 4099):
         data = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
