@@ -105,9 +105,15 @@ class MappingConfig:
     # walls' shadow, so the last metre of floor reads as obstacle from every viewpoint; on the
     # Udacity test_dataset 1.0 gives 23.3% mapped at 98.7% fidelity, 0.3 gives 26.9% at 96.6%.
     obstacle_weight: float = 0.3
+    # [m] e-folding distance of a frame's vote with the cell's distance from the rover (0: equal
+    # votes). Near ground is seen sharply; far ground is smeared across the wall's foot. On the
+    # Udacity test_dataset 0 gives 26.9% mapped at 96.6% fidelity, 3 gives 27.2% at 96.1%; on the
+    # Unity world (seed 1) 87.5% at 94.5% becomes 90.9% at 93.3%.
+    vote_range: float = 3.0
 
     def __post_init__(self):
         _require(self.world_size > 0, "mapping.world_size must be positive")
+        _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
         _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
         _require(0 < self.obstacle_weight <= 1, f"mapping.obstacle_weight must be in (0, 1], got {self.obstacle_weight}")
 

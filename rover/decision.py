@@ -226,12 +226,11 @@ def own_map(worldmap: WorldMap, passable_share: float = 0.5,
 
     Passable: at least ``passable_share`` of the cell's evidence is navigable (0.5 is the
     metrics' "navigable >= obstacle"; lower admits narrow canyons seen only from afar, whose
-    cells are part wall). Known: more than ``min_evidence`` frames' worth of evidence.
+    cells are part wall). Known: seen by more than ``min_evidence`` frames.
     """
     evidence = worldmap.evidence
     nav, obs = evidence[..., 2], evidence[..., 0]
-    total = nav + obs
-    return (nav > 0) & (nav >= passable_share * total), total > min_evidence
+    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.frames > min_evidence
 
 
 # ---------------------------------------------------------------- the state machine

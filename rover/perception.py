@@ -69,6 +69,7 @@ class Perception:
     nav_cells: np.ndarray = field(default_factory=_empty_cells)  # flat world cell (y·size + x) per mapped point
     obs_cells: np.ndarray = field(default_factory=_empty_cells)
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
+    origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
     labels: np.ndarray | None = field(default=None, repr=False)  # (160, 320) uint8 top-down class codes
 
 
@@ -261,6 +262,7 @@ class Perceiver:
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
+            perception.origin = (pose.x, pose.y)
             stride = cfg.map_stride
             lattice = (labels[::stride, ::stride] * self._lattice_in_range).ravel()
             seen = np.flatnonzero(lattice)
@@ -327,9 +329,11 @@ class WorldMap:
     col = world x. Each mapped frame adds, for every cell it sees, the *share* of that cell's
     visible ground points that were navigable to the navigable channel and the rest to the
     obstacle channel: one frame is worth one vote per cell, so the two channels are in the
-    same unit (frames) and compare directly. A cell is navigable when its navigable evidence
-    is positive and at least its obstacle evidence; obstacle when obstacle evidence is larger;
-    unknown when neither channel has evidence.
+    same unit and compare directly. A vote is weighted by how near the cell is (``vote_range``):
+    near ground is seen sharply, far ground smeared by the warp. A cell is navigable when its
+    navigable evidence is positive and at least its obstacle evidence; obstacle when obstacle
+    evidence is larger; unknown when neither channel has evidence. ``frames`` counts the frames
+    that saw each cell, unweighted.
     """
 
     def __init__(self, size: int = 200, mapping: MappingConfig | None = None):
@@ -338,6 +342,7 @@ class WorldMap:
         # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
         self._planes = np.zeros((3, size, size), np.float32)
         self.evidence = self._planes.transpose(1, 2, 0)
+        self.frames = np.zeros((size, size), np.float32)
         self.rocks: list[LocatedRock] = []
 
     def add(self, perception: Perception) -> None:
@@ -353,10 +358,22 @@ class WorldMap:
             total = nav + obs
             seen = np.flatnonzero(total)
             share = nav[seen] / total[seen]
-            self._planes[2].reshape(-1)[seen + low] += share
-            self._planes[0].reshape(-1)[seen + low] += self.mapping.obstacle_weight * (1.0 - share)
+            cells = seen + low
+            vote = self._vote(cells, perception.origin)
+            self._planes[2].reshape(-1)[cells] += vote * share
+            self._planes[0].reshape(-1)[cells] += self.mapping.obstacle_weight * vote * (1.0 - share)
+            self.frames.reshape(-1)[cells] += 1.0
         for x, y in perception.rocks_world:
             self.add_rock(x, y)
+
+    def _vote(self, cells: np.ndarray, origin: tuple[float, float] | None) -> np.ndarray | float:
+        """Weight of this frame's vote for each flat cell: exp(-distance / vote_range)."""
+        scale = self.mapping.vote_range
+        if scale <= 0 or origin is None:
+            return 1.0
+        dy, dx = np.divmod(cells, self.size)
+        distance = np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
+        return np.exp(distance * (-1.0 / scale))
 
     def add_rock(self, x: float, y: float) -> None:
         """Merge a sighting [m] into the nearest located rock within rock_merge_radius, else add one."""
@@ -389,10 +406,6 @@ class WorldMap:
     def known_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: any navigable or obstacle evidence (the rest is unknown)."""
         return (self.evidence[..., 0] > 0) | (self.evidence[..., 2] > 0)
-
-    def confidence(self) -> np.ndarray:
-        """(size, size) float32 frames' worth of evidence per cell (navigable + obstacle)."""
-        return self.evidence[..., 0] + self.evidence[..., 2]
 
     def image(self) -> np.ndarray:
         """The map as uint8 (200, 200, 3), row = world y, col = world x; channels obstacle, rock, navigable.

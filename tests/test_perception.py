@@ -198,6 +198,27 @@ def test_obstacle_votes_are_weighted_against_navigable_ones():
     assert world.navigable_mask()[5, 2]  # 0.25 >= 0.225: a shadowed floor cell stays floor
 
 
+def test_near_views_outvote_far_ones():
+    """A cell seen as floor from 1.5 m stays floor against twice as many views from 12 m."""
+    empty = np.empty(0)
+    cell = 20 * 40 + 10  # (x 10, y 20): centre (10.5, 20.5)
+
+    def frame(navigable: bool, origin: tuple[float, float]) -> Perception:
+        cells = np.full(4, cell)
+        return Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
+                          nav_cells=cells if navigable else cells[:0], obs_cells=cells[:0] if navigable else cells,
+                          origin=origin)
+
+    views = [frame(True, (10.5, 19.0)), frame(False, (10.5, 32.5)), frame(False, (10.5, 32.5))]
+    weighted, equal = (WorldMap(40, MappingConfig(world_size=40, obstacle_weight=1.0, vote_range=vote_range))
+                       for vote_range in (3.0, 0.0))
+    for view in views:
+        weighted.add(view)
+        equal.add(view)
+    assert weighted.navigable_mask()[20, 10]
+    assert weighted.evidence[20, 10, 2] == pytest.approx(math.exp(-1.5 / 3.0))
+    assert equal.obstacle_mask()[20, 10]
+    assert weighted.frames[20, 10] == equal.frames[20, 10] == 3
 def test_world_map_image_matches_masks_on_random_evidence():
     rng = np.random.default_rng(7)
     world = WorldMap(50, MappingConfig(world_size=50))
