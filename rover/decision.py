@@ -226,11 +226,12 @@ def own_map(worldmap: WorldMap, passable_share: float = 0.5,
 
     Passable: at least ``passable_share`` of the cell's evidence is navigable (0.5 is the
     metrics' "navigable >= obstacle"; lower admits narrow canyons seen only from afar, whose
-    cells are part wall). Known: seen by more than ``min_evidence`` frames.
+    cells are part wall). Known: more than ``min_evidence`` frames' worth of votes, weighted by
+    nearness, so ground glimpsed only from afar (a side canyon's mouth past a wall) stays unexplored.
     """
     evidence = worldmap.evidence
     nav, obs = evidence[..., 2], evidence[..., 0]
-    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.frames > min_evidence
+    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.certainty() > min_evidence
 
 
 # ---------------------------------------------------------------- the state machine

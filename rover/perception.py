@@ -332,8 +332,7 @@ class WorldMap:
     same unit and compare directly. A vote is weighted by how near the cell is (``vote_range``):
     near ground is seen sharply, far ground smeared by the warp. A cell is navigable when its
     navigable evidence is positive and at least its obstacle evidence; obstacle when obstacle
-    evidence is larger; unknown when neither channel has evidence. ``frames`` counts the frames
-    that saw each cell, unweighted.
+    evidence is larger; unknown when neither channel has evidence.
     """
 
     def __init__(self, size: int = 200, mapping: MappingConfig | None = None):
@@ -342,7 +341,6 @@ class WorldMap:
         # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
         self._planes = np.zeros((3, size, size), np.float32)
         self.evidence = self._planes.transpose(1, 2, 0)
-        self.frames = np.zeros((size, size), np.float32)
         self.rocks: list[LocatedRock] = []
 
     def add(self, perception: Perception) -> None:
@@ -362,7 +360,6 @@ class WorldMap:
             vote = self._vote(cells, perception.origin)
             self._planes[2].reshape(-1)[cells] += vote * share
             self._planes[0].reshape(-1)[cells] += self.mapping.obstacle_weight * vote * (1.0 - share)
-            self.frames.reshape(-1)[cells] += 1.0
         for x, y in perception.rocks_world:
             self.add_rock(x, y)
 
@@ -406,6 +403,10 @@ class WorldMap:
     def known_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: any navigable or obstacle evidence (the rest is unknown)."""
         return (self.evidence[..., 0] > 0) | (self.evidence[..., 2] > 0)
+
+    def certainty(self) -> np.ndarray:
+        """(size, size) float32 frames' worth of votes per cell, each weighted by nearness as the evidence is."""
+        return self.evidence[..., 2] + self.evidence[..., 0] * (1.0 / self.mapping.obstacle_weight)
 
     def image(self) -> np.ndarray:
         """The map as uint8 (200, 200, 3), row = world y, col = world x; channels obstacle, rock, navigable.

@@ -392,13 +392,6 @@ def _paint(state: RoverState, navigable: np.ndarray) -> None:
     evidence[...] = 0
     evidence[..., 2][navigable] = 5.0
     evidence[..., 0][~navigable] = 5.0
-    state.worldmap.frames[...] = 5.0
-
-
-def _forget(state: RoverState, rows: slice, cols: slice) -> None:
-    """Make a patch of the map unknown again."""
-    state.worldmap.evidence[rows, cols] = 0
-    state.worldmap.frames[rows, cols] = 0
 
 
 def _drove(rig: Rig, xs, y: float = 100.0) -> None:
@@ -418,7 +411,7 @@ def test_stagnation_sends_the_rover_to_the_nearest_unexplored_ground():
     rig = Rig()
     corridor(rig)
     _drove(rig, range(90, 112))
-    _forget(rig.state, slice(95, 106), slice(126, 131))  # the east end is still unknown
+    rig.state.worldmap.evidence[95:106, 126:131] = 0  # the east end is still unknown
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
         rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.0 + 0.5 * (i % 2))  # going to and fro, finding nothing
     assert rig.mode is Mode.GOTO

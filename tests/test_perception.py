@@ -218,7 +218,8 @@ def test_near_views_outvote_far_ones():
     assert weighted.navigable_mask()[20, 10]
     assert weighted.evidence[20, 10, 2] == pytest.approx(math.exp(-1.5 / 3.0))
     assert equal.obstacle_mask()[20, 10]
-    assert weighted.frames[20, 10] == equal.frames[20, 10] == 3
+    assert equal.certainty()[20, 10] == pytest.approx(3.0)
+    assert weighted.certainty()[20, 10] == pytest.approx(math.exp(-0.5) + 2 * math.exp(-4.0))
 def test_world_map_image_matches_masks_on_random_evidence():
     rng = np.random.default_rng(7)
     world = WorldMap(50, MappingConfig(world_size=50))
