@@ -174,7 +174,7 @@ class DecisionConfig:
     explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
-    min_evidence: float = 0.5  # [frames] evidence below which a cell still counts as unexplored
+    min_evidence: float = 0.5  # [frames] near-weighted votes (mapping.vote_range) below which a cell is unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
@@ -183,6 +183,8 @@ class DecisionConfig:
     arrive_radius: float = 2.5  # [m] a path goal this close is reached
     replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
     goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
+    goal_blocked_limit: int = 3  # blocked this often on the way, a goal is given up
+    impassable_ahead: float = 1.2  # [m] a block marks the cell this far ahead impassable for paths
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
     home_radius: float = 2.0  # [m] stop this close to the start
@@ -197,6 +199,7 @@ class DecisionConfig:
                     "rock_lost_time", "rock_merge_radius", "pickup_retry", "pickup_backout", "stagnation_time",
                     "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead",
                     "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
+                    "goal_blocked_limit", "impassable_ahead",
                     "return_by", "give_up_by")
         for name in positive:
             value = getattr(self, name)

@@ -67,6 +67,7 @@ class NavigationMemory:
     phase_since: float = 0.0  # [s]
     resume: Mode = Mode.FORWARD  # mode to return to after a recovery or a pickup
     visited: np.ndarray | None = None  # bool [y, x] cells the rover has driven over
+    impassable: np.ndarray | None = None  # bool [y, x] cells the rover was stopped dead in front of
     first_visit: np.ndarray | None = None  # [s] float32 [y, x] when each cell was first driven over
     old_ground_since: float | None = None  # [s] since when the rover drives over ground it crossed long ago
     known_cells: int = 0  # cells with navigable evidence
@@ -90,6 +91,7 @@ class NavigationMemory:
     path_index: int = 0
     goal: tuple[int, int] | None = None  # cell
     goal_since: float = 0.0  # [s]
+    goal_blocks: int = 0  # times the rover was blocked on the way to the current goal
     planned_at: float = -math.inf  # [s]
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
@@ -262,6 +264,7 @@ def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
     size = s.worldmap.size
     if memory.visited is None or memory.visited.shape != (size, size):
         memory.visited = np.zeros((size, size), bool)
+        memory.impassable = np.zeros((size, size), bool)
         memory.first_visit = np.full((size, size), np.inf, np.float32)
         memory.last_gain_time = s.now
     x, y = int(s.telemetry.x), int(s.telemetry.y)
@@ -340,8 +343,27 @@ def _watch_progress(memory: NavigationMemory, s: Situation, command: Command) ->
     elif s.now - memory.progress_time > s.config.blocked_time:
         level = memory.recovery_level + 1 if s.now - memory.recovery_end < s.config.recovery_window else 0
         memory.recovery_level = level % len(s.config.recovery_reverse)
-        _leave_for(memory, Mode.BLOCKED, s.now, "reverse")
+        _mark_impassable(memory, s)
+        _enter_blocked(memory, s)
         memory.progress_xy = None
+
+
+def _enter_blocked(memory: NavigationMemory, s: Situation) -> None:
+    if memory.mode in (Mode.GOTO, Mode.HOME):
+        memory.goal_blocks += 1
+    _leave_for(memory, Mode.BLOCKED, s.now, "reverse")
+
+
+def _mark_impassable(memory: NavigationMemory, s: Situation) -> None:
+    """Remember the cell just ahead as impassable for paths: the camera saw floor there (a gap
+    too narrow, a low boulder), yet the rover could not get through, and planning would send
+    it back the same way."""
+    heading = math.radians(s.telemetry.yaw)
+    ahead = s.config.impassable_ahead
+    x, y = int(s.telemetry.x + ahead * math.cos(heading)), int(s.telemetry.y + ahead * math.sin(heading))
+    size = memory.impassable.shape[0]
+    if (x, y) != _rover_cell(s) and 0 <= x < size and 0 <= y < size:
+        memory.impassable[y, x] = True
 
 
 def _watch_turning(memory: NavigationMemory, s: Situation, command: Command) -> None:
@@ -354,7 +376,7 @@ def _watch_turning(memory: NavigationMemory, s: Situation, command: Command) -> 
     if s.now - memory.turn_time > s.config.turn_stall_time:
         memory.recovery_level = (memory.recovery_level + 1) % len(s.config.recovery_reverse)
         if memory.mode is not Mode.BLOCKED:
-            _leave_for(memory, Mode.BLOCKED, s.now, "reverse")
+            _enter_blocked(memory, s)
         else:
             memory.set_phase("reverse", s.now)
         memory.turn_yaw = None
@@ -519,7 +541,8 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
     if s.now - memory.planned_at >= cfg.replan_interval:
         if not _replan(memory, s):
             return _give_up_goal(memory, s)
-    if memory.mode is Mode.GOTO and s.now - memory.goal_since > cfg.goal_timeout:
+    if memory.mode is Mode.GOTO and (s.now - memory.goal_since > cfg.goal_timeout
+                                     or memory.goal_blocks >= cfg.goal_blocked_limit):
         return _give_up_goal(memory, s)
     if memory.mode is Mode.GOTO and _time_to_go_home(s) and _plan_home(memory, s):
         return _travel(memory, s)
@@ -582,9 +605,11 @@ def _done(memory: NavigationMemory, s: Situation) -> Command:
 # ---------------------------------------------------------------- planning glue
 
 def _planning_grids(memory: NavigationMemory, s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(navigable, known, cost) on the own map; where the rover has driven counts as passable."""
+    """(navigable, known, cost) on the own map; where the rover has driven counts as passable,
+    where it was stopped dead does not."""
     navigable, known = own_map(s.worldmap, s.config.passable_share, s.config.min_evidence)
-    passable = navigable | memory.visited
+    navigable &= ~memory.impassable
+    passable = (navigable | memory.visited) & ~memory.impassable
     cost = planning.traversal_cost(planning.clearance_map(passable), s.config.wall_margin, s.config.wall_weight)
     return navigable, known | memory.visited, cost
 
@@ -634,10 +659,15 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
 
 
 def _plan_home(memory: NavigationMemory, s: Situation) -> bool:
-    _, _, cost = _planning_grids(memory, s)
+    """Plan the way home; if remembered blocks cut it off, forget them (home matters more)."""
     home = (int(s.start[0]), int(s.start[1]))
-    goals = planning.disk_mask(cost.shape, [s.start], 1.0) & np.isfinite(cost)
-    cells = planning.shortest_path(cost, _rover_cell(s), goals, target=home)
+    for attempt in range(2):
+        _, _, cost = _planning_grids(memory, s)
+        goals = planning.disk_mask(cost.shape, [s.start], 1.0) & np.isfinite(cost)
+        cells = planning.shortest_path(cost, _rover_cell(s), goals, target=home)
+        if cells is not None or not memory.impassable.any():
+            break
+        memory.impassable[...] = False
     if cells is None:
         return False
     _set_path(memory, s, Mode.HOME, cells)
@@ -651,6 +681,7 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
     memory.path_index = 0
     memory.goal = cells[-1]
     memory.goal_since = s.now
+    memory.goal_blocks = 0
     memory.planned_at = s.now
     memory.progress_xy = None
 
@@ -668,7 +699,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     goals[goal[1], goal[0]] = True
     cells = planning.shortest_path(cost, _rover_cell(s), goals, target=goal)
     if cells is None:
-        return False
+        return memory.mode is Mode.HOME and _plan_home(memory, s)
     memory.path = planning.cell_centres(cells)
     memory.path_index = 0
     memory.planned_at = s.now

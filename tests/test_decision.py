@@ -421,6 +421,62 @@ def test_stagnation_sends_the_rover_to_the_nearest_unexplored_ground():
     assert path[0][0] == pytest.approx(100.5, abs=1.0) and path[-1][0] == pytest.approx(goal[0] + 0.5)
 
 
+def _goto_east_end(rig: Rig) -> None:
+    corridor(rig)
+    _drove(rig, range(90, 112))
+    rig.state.worldmap.evidence[95:106, 126:131] = 0  # the east end is still unknown
+    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.0 + 0.5 * (i % 2))
+    assert rig.mode is Mode.GOTO
+
+
+def _path_cells(rig: Rig) -> set[tuple[int, int]]:
+    return {(int(x), int(y)) for x, y in rig.state.navigation.path}
+
+
+def test_a_block_on_a_path_marks_the_cell_ahead_and_the_next_path_goes_round_it():
+    rig = Rig()
+    _goto_east_end(rig)
+    assert (107, 100) in _path_cells(rig)  # straight east along the corridor's middle
+    goal = rig.state.navigation.goal
+    while rig.mode is not Mode.BLOCKED:  # stopped dead at x = 105.9, heading east
+        rig.step(OPEN_FIELD, speed=0.0, x=105.9, y=100.5, yaw=0.0)
+        assert rig.now < 30.0
+    assert rig.state.navigation.impassable[100, 107] and rig.state.navigation.impassable.sum() == 1
+    _run_recovery(rig, x=105.9)
+    rig.step(OPEN_FIELD, speed=0.0, x=105.9, y=100.5, yaw=0.0)
+    assert rig.mode is Mode.GOTO and rig.state.navigation.goal == goal
+    assert (107, 100) not in _path_cells(rig)
+
+
+def test_a_goal_blocked_goal_blocked_limit_times_is_given_up():
+    rig = Rig()
+    _goto_east_end(rig)
+    goal = rig.state.navigation.goal
+    for attempt in range(CONFIG.goal_blocked_limit):
+        assert rig.mode is Mode.GOTO and rig.state.navigation.goal == goal, attempt
+        while rig.mode is not Mode.BLOCKED:
+            rig.step(OPEN_FIELD, speed=0.0, x=105.9, y=100.5, yaw=0.0)
+        _run_recovery(rig, x=105.9)
+    rig.step(OPEN_FIELD, speed=0.0, x=105.9, y=100.5, yaw=0.0)
+    assert (goal[0] + 0.5, goal[1] + 0.5) in rig.state.navigation.finished_goals
+    assert rig.mode is not Mode.GOTO or rig.state.navigation.goal != goal
+
+
+def test_remembered_blocks_that_cut_the_way_home_are_forgotten():
+    rig = Rig()
+    navigable = np.zeros((200, 200), bool)
+    navigable[100, 100:121] = True  # a one-cell lane from the start (100, 100) east to x = 120
+    _paint(rig.state, navigable)
+    rig.step(speed=1.0, x=100.5, y=100.5, sample_count=0)
+    _drove(rig, range(100, 121), y=100.5)
+    rig.state.navigation.impassable[95:106, 110] = True  # blocks across the lane and the track beside it
+    for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=119.5, y=100.5, sample_count=0)
+    assert rig.mode is Mode.HOME
+    assert (110, 100) in _path_cells(rig) and not rig.state.navigation.impassable.any()
+
+
 def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_at_the_start():
     rig = Rig()
     corridor(rig)
