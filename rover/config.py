@@ -188,7 +188,10 @@ class DecisionConfig:
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
     home_radius: float = 2.0  # [m] stop this close to the start
-    return_by: float = 470.0  # [s] mission time after which the rover heads home once every sample is aboard
+    # With every sample aboard the rover explores on until it must leave to be home by return_by.
+    return_by: float = 570.0  # [s] mission time to be home by (the limit is 600 s)
+    return_speed: float = 1.5  # [m/s] average speed on the way home (missions average 1.6 m/s with turns)
+    return_detour: float = 1.5  # the way home's length over the straight distance
     give_up_by: float = 800.0  # [s] mission time after which it heads home whatever is left
 
     def __post_init__(self):
@@ -200,7 +203,7 @@ class DecisionConfig:
                     "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead",
                     "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
                     "goal_blocked_limit", "impassable_ahead",
-                    "return_by", "give_up_by")
+                    "return_by", "return_speed", "return_detour", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")

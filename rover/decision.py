@@ -409,8 +409,13 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
 
 
 def _time_to_go_home(s: Situation) -> bool:
-    """Past return_by with every sample aboard (the rest of the map is not worth the time), or past give_up_by."""
-    return (s.now >= s.config.return_by and s.samples_left == 0) or s.now >= s.config.give_up_by
+    """Every sample aboard and just time enough left to be home by return_by (the way home
+    estimated from the straight distance, return_detour and return_speed), or past give_up_by."""
+    cfg = s.config
+    if s.now >= cfg.give_up_by:
+        return True
+    distance = math.hypot(s.position[0] - s.start[0], s.position[1] - s.start[1])
+    return s.samples_left == 0 and s.now + cfg.return_detour * distance / cfg.return_speed >= cfg.return_by
 
 
 def _stagnating(memory: NavigationMemory, s: Situation) -> bool:

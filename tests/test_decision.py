@@ -517,15 +517,17 @@ def test_no_home_while_samples_remain_even_when_nothing_is_left_to_search():
         assert rig.mode is Mode.FORWARD
 
 
-@pytest.mark.parametrize("samples_left, home_at", [(0, 5.0), (2, 8.0)])
-def test_return_by_sends_a_full_rover_home_and_give_up_by_any_rover(samples_left, home_at):
-    rig = Rig(dataclasses.replace(CONFIG, return_by=5.0, give_up_by=8.0, stagnation_time=100.0))
+@pytest.mark.parametrize("samples_left, home_at", [(0, 40.0 / 3.0), (2, 30.0)])
+def test_a_full_rover_leaves_in_time_to_be_home_by_return_by_and_any_rover_after_give_up_by(samples_left, home_at):
+    """Driving away at 1 m/s from 10 m out, 2 m/s home: t + (10 + t) / 2 >= 25 from t = 13.3 s."""
+    config = dataclasses.replace(CONFIG, return_by=25.0, return_speed=2.0, return_detour=1.0, give_up_by=30.0,
+                                 stagnation_time=100.0)
+    rig = Rig(config)
     corridor(rig)
     rig.step(speed=1.0, x=100.0, sample_count=samples_left)
-    x = 110.0
-    while rig.now < home_at - 0.1:
-        x += 0.1
-        rig.step(OPEN_FIELD, speed=1.0, x=x, sample_count=samples_left)
-        assert rig.mode is Mode.FORWARD
-    rig.step(OPEN_FIELD, speed=1.0, x=x + 0.1, sample_count=samples_left)
+    started = rig.now
+    while rig.mode is Mode.FORWARD:
+        rig.step(OPEN_FIELD, speed=1.0, x=110.0 + rig.now - started, sample_count=samples_left)
+        assert rig.now < 40.0
     assert rig.mode is Mode.HOME
+    assert rig.now - started == pytest.approx(home_at, abs=0.15)
