@@ -174,7 +174,7 @@ class DecisionConfig:
     explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
-    min_evidence: float = 0.5  # [frames] near-weighted votes (mapping.vote_range) below which a cell is unexplored
+    min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.vote_range) below which a cell is unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
