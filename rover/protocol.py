@@ -86,6 +86,11 @@ _CULTURE_NUMBER = re.compile(
 )
 
 
+# The form the simulator actually sends (N4 below 1000, N2): parsed by float() directly,
+# skipping the culture regex; everything else takes the general path.
+_PLAIN_DECIMAL = re.compile(r"[+-]?\d+\.\d+", re.ASCII)
+
+
 def parse_number(text: str) -> float:
     """Parse a .NET-formatted number ("N4", "N2") in any culture; raise ValueError otherwise.
 
@@ -100,6 +105,11 @@ def parse_number(text: str) -> float:
         raise ValueError(f"expected a string, got {type(text).__name__}")
     if len(text) > MAX_NUMBER_LENGTH:
         raise ValueError(f"number too long ({len(text)} characters)")
+    if _PLAIN_DECIMAL.fullmatch(text):
+        value = float(text)
+        if abs(value) > MAX_ABS_VALUE:
+            raise ValueError(f"number out of range {text!r}")
+        return value
     s = text.strip().replace("\u2212", "-")
     if not s:
         raise ValueError("empty number")
@@ -223,12 +233,12 @@ def decode_image(text: object) -> np.ndarray:
         raise TelemetryError("image", "invalid base64") from None
     if not raw.startswith(b"\xff\xd8"):
         raise TelemetryError("image", "not a JPEG (no start-of-image marker)")
-    bgr = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
+    rgb = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise TelemetryError("image", "not a decodable JPEG")
-    if bgr.shape != IMAGE_SHAPE:
-        raise TelemetryError("image", f"expected 320x160, got {bgr.shape[1]}x{bgr.shape[0]}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    if rgb.shape != IMAGE_SHAPE:
+        raise TelemetryError("image", f"expected 320x160, got {rgb.shape[1]}x{rgb.shape[0]}")
+    return rgb
 
 
 def parse_telemetry(data: object) -> Telemetry:

@@ -71,12 +71,12 @@ def load_ground_truth(path: str | Path, size: int) -> np.ndarray:
 
 def read_frame(path: Path) -> np.ndarray:
     """The recorded JPEG as RGB uint8 (160, 320, 3); ValueError saying why it cannot be used."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
+    rgb = cv2.imread(str(path), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise ValueError(f"unreadable image: {path.name}")
-    if bgr.shape[:2] != _PANEL:
-        raise ValueError(f"image {path.name} is {bgr.shape[1]}x{bgr.shape[0]}, expected {IMAGE_WIDTH}x{IMAGE_HEIGHT}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    if rgb.shape[:2] != _PANEL:
+        raise ValueError(f"image {path.name} is {rgb.shape[1]}x{rgb.shape[0]}, expected {IMAGE_WIDTH}x{IMAGE_HEIGHT}")
+    return rgb
 
 
 def _load(frame) -> tuple[np.ndarray | None, str]:

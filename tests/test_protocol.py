@@ -198,6 +198,19 @@ def test_random_payloads_raise_only_telemetry_error(data):
         assert exc.field in (*TELEMETRY_FIELDS, "time")
 
 
+@given(st.from_regex(r"[+-]?[0-9]{1,12}\.[0-9]{1,12}", fullmatch=True))
+def test_plain_decimals_parse_as_through_the_culture_rules(text):
+    """Padding sends a plain decimal through the general culture regex instead of the direct float()."""
+    try:
+        direct = parse_number(text)
+    except ValueError as exc:
+        with pytest.raises(ValueError, match="out of range"):
+            parse_number(f" {text} ")
+        assert "out of range" in str(exc)
+    else:
+        assert parse_number(f" {text} ") == direct
+
+
 @given(st.floats(min_value=-MAX_ABS_VALUE, max_value=MAX_ABS_VALUE), st.sampled_from(["en", "de"]))
 def test_n4_round_trip(value, culture):
     text = format_n4(value, culture)
