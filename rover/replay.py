@@ -23,13 +23,13 @@ from tqdm import tqdm
 
 from rover.config import Config, ConfigError, load_config
 from rover.perception import IMAGE_HEIGHT, IMAGE_WIDTH, Perceiver, Pose, WorldMap
+from rover.protocol import decode_jpeg
 from rover.recording import Recording, RecordingError, SkippedRow, read_recording
 from rover.supporting_functions import map_metrics, map_overlay
 
 log = logging.getLogger(__name__)
 
 VIDEO_FPS = 25  # the recorder's rate (sim-facts §7)
-_PANEL = (IMAGE_HEIGHT, IMAGE_WIDTH)
 
 
 @dataclass
@@ -71,12 +71,12 @@ def load_ground_truth(path: str | Path, size: int) -> np.ndarray:
 
 def read_frame(path: Path) -> np.ndarray:
     """The recorded JPEG as RGB uint8 (160, 320, 3); ValueError saying why it cannot be used."""
-    rgb = cv2.imread(str(path), cv2.IMREAD_COLOR_RGB)
-    if rgb is None:
-        raise ValueError(f"unreadable image: {path.name}")
-    if rgb.shape[:2] != _PANEL:
-        raise ValueError(f"image {path.name} is {rgb.shape[1]}x{rgb.shape[0]}, expected {IMAGE_WIDTH}x{IMAGE_HEIGHT}")
-    return rgb
+    try:
+        return decode_jpeg(path.read_bytes())
+    except OSError as exc:
+        raise ValueError(f"unreadable image: {path.name} ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise ValueError(f"unreadable image: {path.name} ({exc})") from None
 
 
 def _load(frame) -> tuple[np.ndarray | None, str]:
