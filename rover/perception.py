@@ -186,11 +186,16 @@ class Perceiver:
         left = self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]
         dists, angles = to_polar(forward, left)
         self._dists, self._angles = dists.ravel().astype(np.float32), angles.ravel().astype(np.float32)
-        # The mapping lattice: every map_stride-th top-down pixel within map_range.
+        # The mapping lattice: every map_stride-th top-down pixel within map_range, as flat
+        # top-down indices and their rover-frame (forward, left) [m].
         stride = config.map_stride
-        self._lattice_in_range = (dists[::stride, ::stride] <= config.map_range).astype(np.uint8)
-        self._lattice_forward = forward[::stride, ::stride].ravel().astype(np.float32)
-        self._lattice_left = left[::stride, ::stride].ravel().astype(np.float32)
+        lattice = np.zeros((TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH), bool)
+        lattice[::stride, ::stride] = True
+        self._lattice = np.flatnonzero(lattice & (dists <= config.map_range))
+        self._lattice_forward = forward.ravel()[self._lattice].astype(np.float32)
+        self._lattice_left = left.ravel()[self._lattice].astype(np.float32)
+        # Beyond this distance from every map edge [m], every lattice point lies on the map.
+        self._inland = config.map_range + 1.0
         self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
                                     [max(forward.min(), config.camera_forward + 0.05), left.max(), 1.0],
                                     [max(forward.min(), config.camera_forward + 0.05), left.min(), 1.0]])
@@ -261,26 +266,31 @@ class Perceiver:
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
-            stride = cfg.map_stride
-            lattice = (labels[::stride, ::stride] * self._lattice_in_range).ravel()
-            seen = np.flatnonzero(lattice)
+            classes = flat.take(self._lattice)
+            seen = np.flatnonzero(classes != 0)
             cells, kept = self._world_cells(seen, pose)
-            classes = lattice.take(seen)[kept]
+            classes = classes.take(seen)
+            if kept is not None:
+                classes = classes[kept]
             perception.nav_cells = cells[classes == NAVIGABLE]
             perception.obs_cells = cells[classes == OBSTACLE]
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
             self._locate_rocks(rock, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, idx: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-        """(flat world cell y·size + x of the on-map points, which of the lattice points ``idx`` are on the map)."""
+    def _world_cells(self, idx: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
+        """(flat world cell y·size + x of the on-map points, which of the lattice points ``idx`` are on
+        the map; None when all are, as for any rover more than map_range + 1 m inside the map)."""
         wx, wy = rover_to_world(self._lattice_forward.take(idx), self._lattice_left.take(idx), pose)
         # floor() for anything above -1 m, and at most -1 below: off-map either way.
         xi = (wx + 1.0).astype(np.int32) - 1
         yi = (wy + 1.0).astype(np.int32) - 1
         size = self.world_size
+        cells = yi * size + xi
+        if self._inland <= min(pose.x, pose.y) and max(pose.x, pose.y) <= size - self._inland:
+            return cells.astype(np.int64), None
         kept = (xi.astype(np.uint32) < size) & (yi.astype(np.uint32) < size)
-        return (yi[kept] * size + xi[kept]).astype(np.int64), kept
+        return cells[kept].astype(np.int64), kept
 
     def _locate_rocks(self, rock: np.ndarray, first_row: int, to_ground: np.ndarray, pose: Pose,
                       perception: Perception) -> None:
