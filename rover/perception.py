@@ -19,6 +19,7 @@ world cells are 1 m, row = world y (telemetry y, Unity z), col = world x.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -49,6 +50,29 @@ def _empty_cells() -> np.ndarray:
     return np.empty(0, np.int64)
 
 
+class _OnFirstRead:
+    """A dataclass field that may be given a zero-argument function instead of its value;
+    the function runs when the field is first read, and its result is kept.
+
+    The Perceiver hands the obstacle points over this way: the decision step never reads
+    them, so driving does not pay for gathering some 20 000 of them every frame.
+    """
+
+    def __set_name__(self, owner, name: str) -> None:
+        self._slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            raise AttributeError(self._slot)  # no class-level default: the field stays required
+        value = obj.__dict__[self._slot]
+        if callable(value):
+            value = obj.__dict__[self._slot] = value()
+        return value
+
+    def __set__(self, obj, value) -> None:
+        obj.__dict__[self._slot] = value
+
+
 @dataclass
 class Perception:
     """What one frame shows.
@@ -61,8 +85,8 @@ class Perception:
     vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
     nav_dists: np.ndarray  # [m] navigable ground points
     nav_angles: np.ndarray  # [rad]
-    obs_dists: np.ndarray  # [m] obstacle points (in view, neither terrain nor rock)
-    obs_angles: np.ndarray  # [rad]
+    obs_dists: np.ndarray = _OnFirstRead()  # [m] obstacle points (in view, neither terrain nor rock)
+    obs_angles: np.ndarray = _OnFirstRead()  # [rad]
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
@@ -255,12 +279,12 @@ class Perceiver:
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
         nav_idx = np.flatnonzero(flat == NAVIGABLE)
-        obs_idx = np.flatnonzero(flat == OBSTACLE)
+        obs_idx = functools.cache(lambda: np.flatnonzero(flat == OBSTACLE))
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
             nav_dists=self._dists.take(nav_idx), nav_angles=self._angles.take(nav_idx),
-            obs_dists=self._dists.take(obs_idx), obs_angles=self._angles.take(obs_idx),
+            obs_dists=lambda: self._dists.take(obs_idx()), obs_angles=lambda: self._angles.take(obs_idx()),
             labels=labels,
         )
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))

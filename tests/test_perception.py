@@ -157,6 +157,24 @@ def test_perceive_outputs_on_a_real_frame(dataset_dir):
     labels = perception.labels
     assert np.array_equal(perception.vision_image[..., 2] > 0, labels == NAVIGABLE)
     assert np.array_equal(perception.vision_image[..., 0] > 0, labels == OBSTACLE)
+    assert perception.nav_dists.size == np.count_nonzero(labels == NAVIGABLE)
+    assert perception.obs_dists.size == perception.obs_angles.size == np.count_nonzero(labels == OBSTACLE)
+    assert perception.obs_dists.min() > CONFIG.camera_forward
+
+
+def test_obstacle_points_may_be_handed_over_as_a_function_run_on_first_read():
+    calls = []
+
+    def gather():
+        calls.append(1)
+        return np.arange(3.0)
+
+    empty = np.empty(0)
+    perception = Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, gather, empty)
+    assert not calls
+    assert perception.obs_dists.tolist() == [0.0, 1.0, 2.0] and perception.obs_dists.size == 3
+    assert len(calls) == 1  # kept after the first read
+    assert perception.obs_angles is empty
 
 
 def test_extreme_tilt_is_not_mapped(dataset_dir):
