@@ -16,6 +16,7 @@ Images are uint8 RGB throughout (OpenCV 5's putText refuses float images).
 from __future__ import annotations
 
 import base64
+import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -45,10 +46,12 @@ def navigable_cells(worldmap_image: np.ndarray) -> np.ndarray:
 
 
 def _navigable_u8(worldmap_image: np.ndarray) -> np.ndarray:
-    """:func:`navigable_cells` as a 0/255 uint8 mask (OpenCV's channel ops are several times faster)."""
+    """:func:`navigable_cells` as a 0/255 uint8 mask (OpenCV's channel ops are several times faster).
+
+    On uint8, navigable >= obstacle and navigable > 0 is navigable >= max(obstacle, 1).
+    """
     nav = cv2.extractChannel(worldmap_image, 2)
-    obs = cv2.extractChannel(worldmap_image, 0)
-    return cv2.bitwise_and(cv2.compare(nav, obs, cv2.CMP_GE), cv2.compare(nav, 0, cv2.CMP_GT))
+    return cv2.compare(nav, cv2.max(cv2.extractChannel(worldmap_image, 0), 1), cv2.CMP_GE)
 
 
 def map_metrics(worldmap_image: np.ndarray, ground_truth: np.ndarray) -> MapMetrics:
@@ -65,13 +68,12 @@ def map_metrics(worldmap_image: np.ndarray, ground_truth: np.ndarray) -> MapMetr
 
 def located_samples(detections: Iterable[tuple[float, float]], samples: Sequence[tuple[float, float]],
                     radius: float = LOCATED_RADIUS) -> np.ndarray:
-    """Per sample position (x, y) [m]: is a rock detection (x, y) [m] closer than ``radius``? (bool array)"""
-    points = np.array(list(detections), np.float64).reshape(-1, 2)
-    targets = np.array(samples, np.float64).reshape(-1, 2)
-    if not len(points):
-        return np.zeros(len(targets), bool)
-    dists = np.hypot(targets[:, None, 0] - points[None, :, 0], targets[:, None, 1] - points[None, :, 1])
-    return dists.min(axis=1) < radius
+    """Per sample position (x, y) [m]: is a rock detection (x, y) [m] closer than ``radius``? (bool array)
+
+    Plain Python: a handful of samples and detections, every frame, where numpy's per-call cost dominates.
+    """
+    points = [(float(x), float(y)) for x, y in detections]
+    return np.array([any(math.hypot(sx - x, sy - y) < radius for x, y in points) for sx, sy in samples], bool)
 
 
 def rocks_located(detections: Iterable[tuple[float, float]], samples: Sequence[tuple[float, float]],
@@ -146,7 +148,7 @@ class InsetRenderer:
         lines += ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
         for i, text in enumerate(lines):
             strip = plot[_LINE_HEIGHT * i:_LINE_HEIGHT * (i + 1)]
-            cv2.bitwise_or(strip, self._line_mask(text, plot.shape[1])[:len(strip)], dst=strip)
+            np.bitwise_or(strip, self._line_mask(text, plot.shape[1])[:len(strip)], out=strip)
         return plot
 
     def _line_mask(self, text: str, width: int) -> np.ndarray:
