@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import TYPE_CHECKING, Callable
 
+import cv2
 import numpy as np
 
 from rover import planning
@@ -164,7 +165,7 @@ def get_steer_angle(regions: list[tuple[float, float]]) -> float:
     if not regions:
         return 0.0
     low, high = max(regions, key=lambda region: region[1])
-    return float(np.clip(math.degrees((low + high) / 2.0), -MAX_STEER, MAX_STEER))
+    return clamp(math.degrees((low + high) / 2.0), -MAX_STEER, MAX_STEER)
 
 
 def forward_clearance(dist: np.ndarray, angles: np.ndarray, half_width: float, *, step: float = 0.5,
@@ -175,10 +176,10 @@ def forward_clearance(dist: np.ndarray, angles: np.ndarray, half_width: float, *
     less than ``fill`` of open ground's pixels after the first filled one (the camera does
     not see the ground right in front of the wheels). 0 when no slice is filled.
     """
-    forward = dist * np.cos(angles)
-    lateral = dist * np.sin(angles)
-    lane = (np.abs(lateral) <= half_width) & (forward > 0) & (forward < max_range)
-    counts = np.bincount((forward[lane] / step).astype(np.int64), minlength=int(max_range / step) + 1)
+    lane = np.flatnonzero(np.abs(dist * np.sin(angles)) <= half_width)  # forward only for the few in the lane
+    forward = dist.take(lane) * np.cos(angles.take(lane))
+    forward = forward[(forward > 0) & (forward < max_range)]
+    counts = np.bincount((forward / step).astype(np.int64), minlength=int(max_range / step) + 1)
     filled = counts >= fill * density * step * 2.0 * half_width
     if not filled.any():
         return 0.0
@@ -197,11 +198,16 @@ def target_speed(config: DecisionConfig, clearance: float, steer: float) -> floa
 
 def drive(config: DecisionConfig, speed: float, steer: float, target: float) -> Command:
     """Throttle or brake toward ``target`` [m/s]; never all pedals off (that would turn in place)."""
-    steer = float(np.clip(steer, -MAX_STEER, MAX_STEER))
+    steer = clamp(steer, -MAX_STEER, MAX_STEER)
     if speed > target + 0.3:
         return Command(brake=min(config.brake, config.brake_gain * (speed - target)), steer=steer)
-    throttle = float(np.clip(config.throttle_gain * (target - speed), MIN_THROTTLE, config.throttle))
+    throttle = clamp(config.throttle_gain * (target - speed), MIN_THROTTLE, config.throttle)
     return Command(throttle=throttle, steer=steer)
+
+
+def clamp(value: float, low: float, high: float) -> float:
+    """``value`` limited to [low, high] as a float, like float(np.clip(...)) without numpy's per-call cost."""
+    return float(min(max(value, low), high))
 
 
 def turn_in_place(steer: float) -> Command:
@@ -273,7 +279,7 @@ def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
         block = (slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2))
         memory.visited[block] = True
         np.minimum(memory.first_visit[block], np.float32(s.now), out=memory.first_visit[block])
-    memory.known_cells = int(np.count_nonzero(s.worldmap.evidence[..., 2]))  # far walls are not new ground
+    memory.known_cells = cv2.countNonZero(s.worldmap.evidence[..., 2])  # far walls are not new ground
     if memory.known_cells >= memory.gain_anchor + s.config.min_new_cells:
         memory.gain_anchor = memory.known_cells
         memory.last_gain_time = s.now
@@ -474,7 +480,7 @@ def _approach(memory: NavigationMemory, s: Situation) -> Command:
                 memory.set_phase("turning", s.now)
             return turn_in_place(error)
         memory.set_phase("", s.now)
-    speed = float(np.clip(cfg.approach_gain * (distance - ARM_REACH), cfg.creep_speed / 2, cfg.approach_speed))
+    speed = clamp(cfg.approach_gain * (distance - ARM_REACH), cfg.creep_speed / 2, cfg.approach_speed)
     return drive(cfg, s.telemetry.speed, error, speed)
 
 
@@ -533,7 +539,7 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
                 memory.set_phase("turning", s.now)
             return turn_in_place(error)
         memory.set_phase("", s.now)
-    steer = float(np.clip(error, -MAX_STEER, MAX_STEER))
+    steer = clamp(error, -MAX_STEER, MAX_STEER)
     run = planning.straight_run(memory.path, s.position, memory.path_index, cfg.lookahead, cfg.path_bend)
     if memory.mode is Mode.HOME:
         run = min(run, math.hypot(goal_centre[0] - s.telemetry.x, goal_centre[1] - s.telemetry.y))
