@@ -256,7 +256,7 @@ class Perceiver:
         area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), frame)
         if area <= 0 or visible is None:
             return 0
-        return int(np.clip(np.floor(visible[:, 0, 1].min()) - 1, 0, IMAGE_HEIGHT - 1))
+        return min(max(math.floor(visible[:, 0, 1].min()) - 1, 0), IMAGE_HEIGHT - 1)
 
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""
