@@ -35,7 +35,7 @@ from flask import Flask, Response, jsonify  # noqa: E402
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
-from rover.sio_compat import LegacyServer, use_fast_websocket_unmasking  # noqa: E402
+from rover.sio_compat import LegacyServer, use_buffered_websocket_reads, use_fast_websocket_unmasking  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +131,7 @@ class DriveServer:
         self.controller = controller
         self.recorder = recorder
         use_fast_websocket_unmasking()
+        use_buffered_websocket_reads()
         self.sio = LegacyServer(
             async_mode="eventlet", async_handlers=False,
             max_http_buffer_size=controller.config.server.max_message_bytes)

@@ -35,7 +35,10 @@ simulator-faithful client, so a dependency upgrade that moves these hooks fails 
 
 Separately, :func:`use_fast_websocket_unmasking` replaces eventlet's byte-by-byte unmasking
 of client frames (every simulator frame is masked: about 3 ms of server CPU per telemetry,
-more than the whole perception pipeline) by an equivalent big-integer XOR.
+more than the whole perception pipeline) by an equivalent big-integer XOR, and
+:func:`use_buffered_websocket_reads` serves eventlet's many small socket reads (each frame's
+header, length, mask and payload: about 30 for one telemetry in 1016-byte fragments) from
+one large read.
 """
 
 from __future__ import annotations
@@ -118,3 +121,44 @@ def use_fast_websocket_unmasking() -> None:
     if "eventlet_apply_mask" not in vars(RFC6455WebSocket):
         RFC6455WebSocket.eventlet_apply_mask = vars(RFC6455WebSocket)["_apply_mask"]
     RFC6455WebSocket._apply_mask = staticmethod(unmask)
+
+
+class BufferedReads:
+    """A socket whose ``recv`` is served from a buffer refilled by one large read of the real socket.
+
+    Same contract as ``socket.recv`` (at most ``size`` bytes, b"" at end of stream, the real
+    socket's timeouts and errors); every other attribute is the wrapped socket's.
+    """
+
+    CHUNK = 65536  # [bytes] asked of the real socket per refill
+
+    def __init__(self, sock):
+        self._sock = sock
+        self._buffer = b""
+        self._offset = 0
+
+    def recv(self, size: int) -> bytes:
+        if self._offset >= len(self._buffer):
+            self._buffer = self._sock.recv(max(size, self.CHUNK))
+            self._offset = 0
+        chunk = self._buffer[self._offset:self._offset + size]
+        self._offset += len(chunk)
+        return chunk
+
+    def __getattr__(self, name):
+        return getattr(self._sock, name)
+
+
+def use_buffered_websocket_reads() -> None:
+    """Make eventlet's RFC 6455 websockets read through :class:`BufferedReads` (process-wide; idempotent)."""
+    from eventlet.websocket import RFC6455WebSocket
+
+    if "eventlet_init" in vars(RFC6455WebSocket):
+        return
+    eventlet_init = RFC6455WebSocket.eventlet_init = RFC6455WebSocket.__init__
+
+    def __init__(self, sock, *args, **kwargs):
+        eventlet_init(self, sock, *args, **kwargs)
+        self.socket = BufferedReads(self.socket)
+
+    RFC6455WebSocket.__init__ = __init__
