@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -296,6 +297,24 @@ def test_map_and_status_endpoints(server, frames):
     rows, cols = np.nonzero(rgb[..., 2])
     assert rows.size > 0
     assert abs(np.median(cols) - frame.x) < 40 and abs(np.median(rows) - frame.y) < 40  # row = y, col = x
+
+
+def test_tool_endpoints_refuse_other_paths_and_methods(server):
+    def request(path: str, method: str = "GET"):
+        try:
+            with urllib.request.urlopen(urllib.request.Request(f"http://127.0.0.1:{server.port}{path}", method=method),
+                                        timeout=5) as response:
+                return response.status, dict(response.headers), response.read()
+        except urllib.error.HTTPError as exc:
+            return exc.code, dict(exc.headers), exc.read()
+
+    assert request("/nowhere")[0] == 404
+    status, headers, _ = request("/status", "POST")
+    assert status == 405 and headers["Allow"] == "GET, HEAD"
+    status, headers, body = request("/status", "HEAD")
+    assert status == 200 and headers["Content-Type"] == "application/json" and body == b""
+    status, headers, body = request("/status")
+    assert int(headers["Content-Length"]) == len(body) and json.loads(body)["frames"] >= 0
 
 
 def _status_lines(server) -> list[str]:
