@@ -39,7 +39,7 @@ import socketio  # noqa: E402  (after eventlet, whose import the filter above co
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
-from rover.sio_compat import LegacyServer, use_buffered_websocket_reads, use_fast_websocket_unmasking  # noqa: E402
+from rover.sio_compat import LegacyServer, use_fast_websocket_reads, use_fast_websocket_unmasking  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +135,7 @@ class DriveServer:
         self.controller = controller
         self.recorder = recorder
         use_fast_websocket_unmasking()
-        use_buffered_websocket_reads()
+        use_fast_websocket_reads()
         self.sio = LegacyServer(
             async_mode="eventlet", async_handlers=False,
             max_http_buffer_size=controller.config.server.max_message_bytes)

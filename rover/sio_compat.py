@@ -36,12 +36,14 @@ simulator-faithful client, so a dependency upgrade that moves these hooks fails 
 Separately, :func:`use_fast_websocket_unmasking` replaces eventlet's byte-by-byte unmasking
 of client frames (every simulator frame is masked: about 3 ms of server CPU per telemetry,
 more than the whole perception pipeline) by an equivalent big-integer XOR, and
-:func:`use_buffered_websocket_reads` serves eventlet's many small socket reads (each frame's
-header, length, mask and payload: about 30 for one telemetry in 1016-byte fragments) from
-one large read.
+:func:`use_fast_websocket_reads` parses client frames from large socket reads (eventlet reads
+each frame's header, length, mask and payload separately: about 30 green reads and as many
+Python-level steps for one telemetry in 1016-byte fragments).
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import engineio
 import socketio
@@ -123,42 +125,98 @@ def use_fast_websocket_unmasking() -> None:
     RFC6455WebSocket._apply_mask = staticmethod(unmask)
 
 
-class BufferedReads:
-    """A socket whose ``recv`` is served from a buffer refilled by one large read of the real socket.
+def read_messages(ws) -> Iterator[str | bytes]:
+    """The messages of a server-side eventlet ``RFC6455WebSocket``, parsed from large socket reads.
 
-    Same contract as ``socket.recv`` (at most ``size`` bytes, b"" at end of stream, the real
-    socket's timeouts and errors); every other attribute is the wrapped socket's.
+    Replaces eventlet's ``_iter_frames`` (see :func:`use_fast_websocket_reads`) with the same
+    outward behaviour: text messages as str, binary as bytes; pings answered and a close frame
+    handled by eventlet's own ``_handle_control_frame``; a protocol violation closes the line
+    with RFC 6455's status (1002 malformed, 1007 bad UTF-8 where eventlet says 1011, 1009 frame
+    too large). tests/test_sio_compat.py holds it to eventlet's reader on the same byte streams.
     """
+    from eventlet.websocket import ConnectionClosedError, FailedConnectionError
 
-    CHUNK = 65536  # [bytes] asked of the real socket per refill
+    buffer = bytearray()
+    pos = 0
 
-    def __init__(self, sock):
-        self._sock = sock
-        self._buffer = b""
-        self._offset = 0
+    def need(count: int) -> None:
+        nonlocal buffer, pos
+        while len(buffer) - pos < count:
+            chunk = ws.socket.recv(max(count, 65536))
+            if not chunk:
+                raise ConnectionClosedError()
+            del buffer[:pos]
+            pos = 0
+            buffer += chunk
 
-    def recv(self, size: int) -> bytes:
-        if self._offset >= len(self._buffer):
-            self._buffer = self._sock.recv(max(size, self.CHUNK))
-            self._offset = 0
-        chunk = self._buffer[self._offset:self._offset + size]
-        self._offset += len(chunk)
-        return chunk
+    parts: list[bytes] | None = None  # payloads of the data message being received
+    kind = 1  # its opcode: 1 text, 2 binary
+    try:
+        while True:
+            need(2)
+            first, second = buffer[pos], buffer[pos + 1]
+            fin, opcode, length = first & 0x80, first & 0x0F, second & 0x7F
+            if first & 0x70:
+                raise FailedConnectionError(1002, "RSV bits set without a negotiated extension")
+            if opcode not in (0, 1, 2, 8, 9, 10):
+                raise FailedConnectionError(1002, "Unknown opcode received.")
+            if not second & 0x80:
+                raise FailedConnectionError(1002, "A client MUST mask all frames that it sends to the server")
+            header = 2
+            if length >= 126:
+                header = 4 if length == 126 else 10
+                need(header)
+                length = int.from_bytes(buffer[pos + 2:pos + header], "big")
+            if opcode & 8:
+                if not fin or length > 125:
+                    raise FailedConnectionError(1002, "Control frames must be final and at most 125 bytes")
+            elif (opcode != 0) == (parts is not None):
+                raise FailedConnectionError(1002, "Continuation frame out of place")
+            if length > ws.max_frame_length:
+                raise FailedConnectionError(
+                    1009, f"Incoming frame of {length} bytes is above length limit of {ws.max_frame_length} bytes.")
+            need(header + 4 + length)
+            start = pos + header + 4
+            payload = unmask(bytes(buffer[start:start + length]), buffer[start - 4:start])
+            pos = start + length
+            if opcode & 8:
+                ws._handle_control_frame(opcode, payload)
+                continue
+            if opcode:
+                parts, kind = [payload], opcode
+            else:
+                parts.append(payload)
+            if fin:
+                data, parts = b"".join(parts), None
+                if kind == 1:
+                    try:
+                        data = data.decode("utf-8")
+                    except UnicodeDecodeError:
+                        raise FailedConnectionError(1007, "Text data must be valid utf-8") from None
+                yield data
+    except FailedConnectionError as exc:
+        ws.close(close_data=(exc.status, exc.message))
+    except ConnectionClosedError:
+        return
+    except Exception:
+        ws.close(close_data=(1011, "Internal Server Error"))
+        raise
 
-    def __getattr__(self, name):
-        return getattr(self._sock, name)
 
+def use_fast_websocket_reads() -> None:
+    """Make eventlet's server-side RFC 6455 websockets read with :func:`read_messages` (process-wide;
+    idempotent). eventlet's reader stays reachable as ``RFC6455WebSocket.eventlet_iter_frames``.
 
-def use_buffered_websocket_reads() -> None:
-    """Make eventlet's RFC 6455 websockets read through :class:`BufferedReads` (process-wide; idempotent)."""
+    Client-side websockets and ones with a negotiated extension (never ours: the handshake drops
+    them) keep eventlet's reader.
+    """
     from eventlet.websocket import RFC6455WebSocket
 
-    if "eventlet_init" in vars(RFC6455WebSocket):
+    if "eventlet_iter_frames" in vars(RFC6455WebSocket):
         return
-    eventlet_init = RFC6455WebSocket.eventlet_init = RFC6455WebSocket.__init__
+    eventlet_iter_frames = RFC6455WebSocket.eventlet_iter_frames = RFC6455WebSocket._iter_frames
 
-    def __init__(self, sock, *args, **kwargs):
-        eventlet_init(self, sock, *args, **kwargs)
-        self.socket = BufferedReads(self.socket)
+    def _iter_frames(self):  # a generator, as eventlet's: __init__ creates it before setting client/extensions
+        yield from (eventlet_iter_frames(self) if self.client or self.extensions else read_messages(self))
 
-    RFC6455WebSocket.__init__ = __init__
+    RFC6455WebSocket._iter_frames = _iter_frames
