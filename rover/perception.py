@@ -19,7 +19,6 @@ world cells are 1 m, row = world y (telemetry y, Unity z), col = world x.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 
@@ -209,15 +208,16 @@ class Perceiver:
         forward = self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]
         left = self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]
         dists, angles = to_polar(forward, left)
-        self._dists, self._angles = dists.ravel().astype(np.float32), angles.ravel().astype(np.float32)
+        # Per top-down pixel, distance + 1j·angle as float32 pairs: one boolean gather fetches both.
+        self._polar = (dists.astype(np.float32) + 1j * angles.astype(np.float32)).ravel().astype(np.complex64)
         # The mapping lattice: every map_stride-th top-down pixel within map_range, as flat
-        # top-down indices and their rover-frame (forward, left) [m].
+        # top-down indices and their rover-frame forward + 1j·left [m] (so that a complex
+        # multiply by the heading rotates them into the world frame).
         stride = config.map_stride
         lattice = np.zeros((TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH), bool)
         lattice[::stride, ::stride] = True
         self._lattice = np.flatnonzero(lattice & (dists <= config.map_range))
-        self._lattice_forward = forward.ravel()[self._lattice].astype(np.float32)
-        self._lattice_left = left.ravel()[self._lattice].astype(np.float32)
+        self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
         # Beyond this distance from every map edge [m], every lattice point lies on the map.
         self._inland = config.map_range + 1.0
         self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
@@ -278,22 +278,22 @@ class Perceiver:
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
-        nav_idx = np.flatnonzero(flat == NAVIGABLE)
-        obs_idx = functools.cache(lambda: np.flatnonzero(flat == OBSTACLE))
+        nav = self._polar[flat == NAVIGABLE]
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
-            nav_dists=self._dists.take(nav_idx), nav_angles=self._angles.take(nav_idx),
-            obs_dists=lambda: self._dists.take(obs_idx()), obs_angles=lambda: self._angles.take(obs_idx()),
+            nav_dists=nav.real.copy(), nav_angles=nav.imag.copy(),
+            obs_dists=lambda: self._polar[flat == OBSTACLE].real.copy(),
+            obs_angles=lambda: self._polar[flat == OBSTACLE].imag.copy(),
             labels=labels,
         )
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
             classes = flat.take(self._lattice)
-            seen = np.flatnonzero(classes != 0)
+            seen = classes != 0
             cells, kept = self._world_cells(seen, pose)
-            classes = classes.take(seen)
+            classes = classes[seen]
             if kept is not None:
                 classes = classes[kept]
             perception.nav_cells = cells[classes == NAVIGABLE]
@@ -302,18 +302,22 @@ class Perceiver:
             self._locate_rocks(rock, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, idx: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
-        """(flat world cell y·size + x of the on-map points, which of the lattice points ``idx`` are on
-        the map; None when all are, as for any rover more than map_range + 1 m inside the map)."""
-        wx, wy = rover_to_world(self._lattice_forward.take(idx), self._lattice_left.take(idx), pose)
-        # floor() for anything above -1 m, and at most -1 below: off-map either way.
-        xi = (wx + 1.0).astype(np.int32) - 1
-        yi = (wy + 1.0).astype(np.int32) - 1
+    def _world_cells(self, seen: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
+        """(flat world cell y·size + x of the on-map points, which of the ``seen`` lattice points are on
+        the map; None when all are, as for any rover more than map_range + 1 m inside the map).
+
+        :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
+        for anything above -1 m (and lands at most at -1 below: off-map either way).
+        """
+        yaw = math.radians(pose.yaw)
+        world = self._lattice_points[seen] * np.complex64(complex(math.cos(yaw), math.sin(yaw)))
+        world += np.complex64(complex(pose.x + 1.0, pose.y + 1.0))
+        xi, yi = world.real.astype(np.int32), world.imag.astype(np.int32)
         size = self.world_size
-        cells = yi * size + xi
+        cells = yi * size + xi - (size + 1)
         if self._inland <= min(pose.x, pose.y) and max(pose.x, pose.y) <= size - self._inland:
             return cells.astype(np.int64), None
-        kept = (xi.astype(np.uint32) < size) & (yi.astype(np.uint32) < size)
+        kept = ((xi - 1).astype(np.uint32) < size) & ((yi - 1).astype(np.uint32) < size)
         return cells[kept].astype(np.int64), kept
 
     def _locate_rocks(self, rock: np.ndarray, first_row: int, to_ground: np.ndarray, pose: Pose,

@@ -177,6 +177,22 @@ def test_obstacle_points_may_be_handed_over_as_a_function_run_on_first_read():
     assert perception.obs_angles is empty
 
 
+@pytest.mark.parametrize("x, y, yaw", [(0.5, 0.5, 45.0), (199.5, 0.5, 135.0), (0.5, 199.5, 315.0), (100.0, 100.0, 200.0),
+                                      (197.0, 120.0, 180.0), (2.0, 60.0, 0.0)])
+def test_mapped_cells_lie_ahead_within_range_and_on_the_map(dataset_dir, x, y, yaw):
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    perception = Perceiver(CONFIG).perceive(image, Pose(x, y, yaw))
+    cells = np.concatenate([perception.nav_cells, perception.obs_cells])
+    assert cells.size > 100 and cells.min() >= 0 and cells.max() < 200 * 200
+    rows, cols = np.divmod(cells, 200)
+    dx, dy = cols + 0.5 - x, rows + 0.5 - y
+    assert np.hypot(dx, dy).max() <= CONFIG.map_range + 1.5
+    bearing = np.degrees(np.arctan2(dy.mean(), dx.mean()))
+    assert abs((bearing - yaw + 180) % 360 - 180) < 15  # the view is centred on the heading
+    away = Perceiver(CONFIG).perceive(image, Pose(0.5, 0.5, 225.0))  # looking off the map's corner
+    assert away.nav_cells.size == away.obs_cells.size == 0
+
+
 def test_extreme_tilt_is_not_mapped(dataset_dir):
     image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
     perceiver = Perceiver(CONFIG)
