@@ -145,12 +145,14 @@ def no_obstacle_ahead(dist: np.ndarray, angles: np.ndarray, thresh: float, angle
     index = index[(index >= 0) & (index < n_bins)]
     counts = np.bincount(index, minlength=n_bins)
     # Pixels sit on a 0.1 m grid, coarser than a bin at this range: judge each bin with its neighbours.
-    counts = np.convolve(counts, np.ones(3), mode="same")
+    neighbourhood = counts.copy()
+    neighbourhood[1:] += counts[:-1]
+    neighbourhood[:-1] += counts[1:]
     expected = 3.0 * density * bin_width * (thresh ** 2 - inner ** 2) / 2.0
-    navigable = counts >= fill * expected
+    navigable = neighbourhood >= fill * expected
     regions = []
     padded = np.concatenate(([False], navigable, [False]))
-    changes = np.flatnonzero(padded[1:] != padded[:-1])
+    changes = np.flatnonzero(padded[1:] != padded[:-1]).tolist()
     for first, stop in zip(changes[::2], changes[1::2]):
         low, high = edges_low + first * bin_width, edges_low + stop * bin_width
         if high - low >= angle_thresh - 1e-9:
@@ -180,12 +182,12 @@ def forward_clearance(dist: np.ndarray, angles: np.ndarray, half_width: float, *
     forward = dist.take(lane) * np.cos(angles.take(lane))
     forward = forward[(forward > 0) & (forward < max_range)]
     counts = np.bincount((forward / step).astype(np.int64), minlength=int(max_range / step) + 1)
-    filled = counts >= fill * density * step * 2.0 * half_width
-    if not filled.any():
+    filled = (counts >= fill * density * step * 2.0 * half_width).tolist()
+    if True not in filled:
         return 0.0
-    first = int(np.argmax(filled))
-    gaps = np.flatnonzero(~filled[first:])
-    return float((first + (gaps[0] if gaps.size else filled.size - first)) * step)
+    first = filled.index(True)
+    end = filled.index(False, first) if False in filled[first:] else len(filled)
+    return float(end * step)
 
 
 def target_speed(config: DecisionConfig, clearance: float, steer: float) -> float:
