@@ -54,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    cv2.setNumThreads(1)  # one frame at a time: OpenCV's worker threads would only spin and contend for the cores
     config = load_config(args.config)
     host = args.host if args.host is not None else config.server.host
     port = args.port if args.port is not None else config.server.port
