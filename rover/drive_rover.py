@@ -11,7 +11,6 @@ few lines of plain WSGI (a web framework would double the server's start-up time
 from __future__ import annotations
 
 import argparse
-import base64
 import binascii
 import json
 import logging
@@ -25,6 +24,7 @@ from typing import Callable
 
 import cv2
 import numpy as np
+import pybase64
 
 # eventlet's green DNS (dnspython, a quarter of the start-up time) is not needed to serve an address.
 os.environ.setdefault("EVENTLET_NO_GREENDNS", "yes")
@@ -39,7 +39,9 @@ import socketio  # noqa: E402  (after eventlet, whose import the filter above co
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
-from rover.sio_compat import LegacyServer, use_fast_websocket_reads, use_fast_websocket_unmasking  # noqa: E402
+from rover.sio_compat import (  # noqa: E402
+    LegacyServer, OrjsonCodec, use_fast_websocket_reads, use_fast_websocket_unmasking,
+)
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +140,7 @@ class DriveServer:
         use_fast_websocket_unmasking()
         use_fast_websocket_reads()
         self.sio = LegacyServer(
-            async_mode="eventlet", async_handlers=False,
+            async_mode="eventlet", async_handlers=False, json=OrjsonCodec,
             max_http_buffer_size=controller.config.server.max_message_bytes)
         self.sio.on("telemetry", self._on_telemetry)
         self.wsgi = socketio.WSGIApp(self.sio, self._tools)
@@ -169,7 +171,7 @@ class DriveServer:
 
     def _record(self, telemetry, payload: dict) -> None:
         try:
-            jpeg = base64.b64decode(payload["image"], validate=True)
+            jpeg = pybase64.b64decode(payload["image"], validate=True)
             self.recorder.write(telemetry, datetime.now(), jpeg=jpeg)
         except (OSError, ValueError, binascii.Error) as exc:
             log.error("recording failed, stopped recording: %s", exc)

@@ -8,7 +8,6 @@ crosses the socket therefore goes through this module.
 
 from __future__ import annotations
 
-import base64
 import binascii
 import math
 import numbers
@@ -17,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import pybase64
 import simplejpeg
 
 IMAGE_SHAPE = (160, 320, 3)  # rows, cols, RGB
@@ -228,7 +228,7 @@ def decode_image(text: object) -> np.ndarray:
     if len(text) > MAX_IMAGE_BYTES * 4 // 3 + 4:
         raise TelemetryError("image", "too large")
     try:
-        raw = base64.b64decode(text, validate=True)
+        raw = pybase64.b64decode(text, validate=True)  # SIMD: 1 us instead of the standard library's 30
     except (binascii.Error, ValueError):
         raise TelemetryError("image", "invalid base64") from None
     if not raw.startswith(b"\xff\xd8"):
@@ -350,7 +350,7 @@ def encode_command(command: Command, inset1: str = "", inset2: str = "",
 
     Raises ValueError instead of producing a reply the simulator would choke on (a
     non-finite or huge number, a non-string inset); the caller then sends SAFE_COMMAND.
-    Insets are expected to come from base64.b64encode, so their content is not re-checked.
+    Insets are expected to come from a base64 encoder, so their content is not re-checked.
     """
     if culture not in ("en", "de"):
         raise ValueError(f"unknown culture {culture!r} (expected 'en' or 'de')")

@@ -15,13 +15,13 @@ Images are uint8 RGB throughout (OpenCV 5's putText refuses float images).
 
 from __future__ import annotations
 
-import base64
 import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
+import pybase64
 
 LOCATED_RADIUS = 3.0  # [m] a detection this close to a sample locates it (strictly closer, as the starter)
 _FONT = cv2.FONT_HERSHEY_COMPLEX
@@ -85,7 +85,7 @@ def rocks_located(detections: Iterable[tuple[float, float]], samples: Sequence[t
 def encode_jpeg_b64(rgb: np.ndarray, quality: int = 75) -> str:
     """Base64 JPEG of an RGB uint8 image, as the simulator's inset fields expect."""
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return base64.b64encode(buf.tobytes()).decode("ascii") if ok else ""
+    return pybase64.b64encode_as_string(buf) if ok else ""
 
 
 def map_overlay(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import struct
@@ -11,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rover.sio_compat import read_messages, unmask, use_fast_websocket_reads
+from rover.sio_compat import OrjsonCodec, read_messages, unmask, use_fast_websocket_reads
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=r"\s*Eventlet is deprecated", category=Warning)
@@ -146,3 +147,12 @@ def test_protocol_violations_close_with_rfc_6455s_status(stream, status):
     assert sent == [(8, struct.pack("!H", status))]
     if status != 1007:
         assert run(EVENTLET_READER, stream, max_frame_length=1000) == (messages, sent, outcome)
+
+
+@given(st.recursive(st.none() | st.booleans() | st.integers(-2 ** 63, 2 ** 63 - 1) | st.text(),
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(), inner, max_size=4),
+                    max_leaves=12))
+def test_orjson_codec_writes_and_reads_packets_as_the_standard_library_does(data):
+    compact = json.dumps(data, separators=(",", ":"), ensure_ascii=False)
+    assert json.loads(OrjsonCodec.dumps(data, separators=(",", ":"))) == data
+    assert OrjsonCodec.loads(compact) == json.loads(compact)
