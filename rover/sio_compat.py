@@ -46,6 +46,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import engineio
+import numpy as np
 import orjson
 import socketio
 from engineio import packet as eio_packet
@@ -150,7 +151,8 @@ def read_messages(ws) -> Iterator[str | bytes]:
             pos = 0
             buffer += chunk
 
-    parts: list[bytes] | None = None  # payloads of the data message being received
+    parts: list[bytes] | None = None  # masked payloads of the data message being received
+    keys: list[bytes] = []  # their masks, each repeated to its payload's length
     kind = 1  # its opcode: 1 text, 2 binary
     try:
         while True:
@@ -178,17 +180,19 @@ def read_messages(ws) -> Iterator[str | bytes]:
                     1009, f"Incoming frame of {length} bytes is above length limit of {ws.max_frame_length} bytes.")
             need(header + 4 + length)
             start = pos + header + 4
-            payload = unmask(bytes(buffer[start:start + length]), buffer[start - 4:start])
+            payload, key = bytes(buffer[start:start + length]), bytes(buffer[start - 4:start])
             pos = start + length
             if opcode & 8:
-                ws._handle_control_frame(opcode, payload)
+                ws._handle_control_frame(opcode, unmask(payload, key))
                 continue
             if opcode:
-                parts, kind = [payload], opcode
-            else:
-                parts.append(payload)
-            if fin:
-                data, parts = b"".join(parts), None
+                parts, keys, kind = [], [], opcode
+            parts.append(payload)
+            keys.append((key * (length // 4 + 1))[:length])
+            if fin:  # one XOR for the whole message rather than one per 1016-byte fragment
+                data = np.bitwise_xor(np.frombuffer(b"".join(parts), np.uint8),
+                                      np.frombuffer(b"".join(keys), np.uint8)).tobytes()
+                parts = None
                 if kind == 1:
                     try:
                         data = data.decode("utf-8")
