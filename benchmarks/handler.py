@@ -2,13 +2,15 @@
 
 Both handlers get the same payloads (the Udacity test dataset's frames as simulator-style
 telemetry) and run interleaved, alternating which goes first, so that load from other
-processes on the machine hits both alike. Reported: medians and their ratio.
+processes on the machine hits both alike. Reported: medians and their ratio, by the wall
+clock (the target) and by this thread's CPU time (steadier when other processes share the
+cores; OpenCV's worker threads, which only the baseline's warps keep busy, are not in it).
 
 * baseline: PIL decode, the perspective transform rebuilt every frame, numpy thresholds,
   float world map (+= per pixel), the starter's mean-angle decision, ``create_output_images``
   with float maps and ``cv2.addWeighted`` on floats, PIL JPEG insets. (OpenCV 5's putText
   refuses float images, so the baseline converts to uint8 just before writing text.)
-* ours: ``Controller.handle`` - parse (cv2 decode), perception, world map, decision, two insets.
+* ours: ``Controller.handle`` - parse (simplejpeg decode), perception, world map, decision, two insets.
 
     python benchmarks/handler.py [--passes 3] [--data ../shared/udacity]
 """
@@ -159,6 +161,13 @@ def timed(function, *args) -> float:
     return time.perf_counter() - start
 
 
+def timed_both(function, *args) -> tuple[float, float]:
+    """(wall, this thread's CPU) seconds of one call."""
+    wall, cpu = time.perf_counter(), time.thread_time()
+    function(*args)
+    return time.perf_counter() - wall, time.thread_time() - cpu
+
+
 def stage_breakdown(config: Config, payloads: list[dict], truth: np.ndarray) -> dict[str, float]:
     """Median [ms] of each step of our handler, run the way Controller._drive runs them."""
     perceiver = Perceiver(config.perception, config.mapping)
@@ -202,13 +211,16 @@ def main() -> int:
     images = [cv2.cvtColor(cv2.imread(str(f.image_path)), cv2.COLOR_BGR2RGB) for f in recording.frames]
     poses = [Pose(f.x, f.y, f.yaw, f.pitch, f.roll) for f in recording.frames]
     ours_times, base_times, perceive_times, base_perceive_times = [], [], [], []
+    cpu_times: dict[str, list[float]] = {"ours": [], "baseline": []}
     for n in range(args.passes):
         ours, base = Controller(config, ground_truth=truth), StarterBaseline(truth01)
         perceiver = Perceiver(config.perception, config.mapping)
         for i, message in enumerate(payloads):
-            pair = [(ours_times, ours.handle), (base_times, base.handle)]
-            for times, handle in (pair if (i + n) % 2 == 0 else pair[::-1]):
-                times.append(timed(handle, message))
+            pair = [(ours_times, cpu_times["ours"], ours.handle), (base_times, cpu_times["baseline"], base.handle)]
+            for times, cpus, handle in (pair if (i + n) % 2 == 0 else pair[::-1]):
+                wall, cpu = timed_both(handle, message)
+                times.append(wall)
+                cpus.append(cpu)
             perceive_times.append(timed(perceiver.perceive, images[i], poses[i]))
             f = recording.frames[i]
             base_perceive_times.append(timed(base.perception_step, images[i], f.x, f.y, f.yaw))
@@ -221,6 +233,9 @@ def main() -> int:
     print(f"perception  baseline median {base_perceive_ms:.3f} ms | ours median {perceive_ms:.3f} ms "
           f"(target <= 1 ms) | ratio {perceive_ms / base_perceive_ms:.3f}")
     print(f"ours p90 {np.percentile(ours_times, 90) * 1e3:.3f} ms, baseline p90 {np.percentile(base_times, 90) * 1e3:.3f} ms")
+    ours_cpu, base_cpu = (statistics.median(cpu_times[k]) * 1e3 for k in ("ours", "baseline"))
+    print(f"handler CPU time (this thread)  baseline median {base_cpu:.3f} ms | ours median {ours_cpu:.3f} ms | "
+          f"ratio {ours_cpu / base_cpu:.3f}")
     breakdown = stage_breakdown(config, payloads, truth)
     print("ours by step (median ms): " + ", ".join(f"{name} {ms:.3f}" for name, ms in breakdown.items()))
     return 0
