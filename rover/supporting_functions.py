@@ -22,6 +22,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 import pybase64
+import simplejpeg
 
 LOCATED_RADIUS = 3.0  # [m] a detection this close to a sample locates it (strictly closer, as the starter)
 _FONT = cv2.FONT_HERSHEY_COMPLEX
@@ -83,9 +84,12 @@ def rocks_located(detections: Iterable[tuple[float, float]], samples: Sequence[t
 
 
 def encode_jpeg_b64(rgb: np.ndarray, quality: int = 75) -> str:
-    """Base64 JPEG of an RGB uint8 image, as the simulator's inset fields expect."""
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return pybase64.b64encode_as_string(buf) if ok else ""
+    """Base64 JPEG (4:2:0) of an RGB uint8 image, as the simulator's inset fields expect.
+
+    simplejpeg takes RGB as it is, so there is no channel swap before libjpeg-turbo.
+    """
+    jpeg = simplejpeg.encode_jpeg(np.ascontiguousarray(rgb), quality, colorspace="RGB", colorsubsampling="420")
+    return pybase64.b64encode_as_string(jpeg)
 
 
 def map_overlay(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None,
