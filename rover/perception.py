@@ -49,6 +49,29 @@ def _empty_cells() -> np.ndarray:
     return np.empty(0, np.int64)
 
 
+class _OnFirstRead:
+    """A dataclass field that may be given a zero-argument function instead of its value;
+    the function runs when the field is first read, and its result is kept.
+
+    The Perceiver hands the obstacle points over this way: the decision step never reads
+    them, so driving does not pay for gathering some 20 000 of them every frame.
+    """
+
+    def __set_name__(self, owner, name: str) -> None:
+        self._slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            raise AttributeError(self._slot)  # no class-level default: the field stays required
+        value = obj.__dict__[self._slot]
+        if callable(value):
+            value = obj.__dict__[self._slot] = value()
+        return value
+
+    def __set__(self, obj, value) -> None:
+        obj.__dict__[self._slot] = value
+
+
 @dataclass
 class Perception:
     """What one frame shows.
@@ -61,8 +84,8 @@ class Perception:
     vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
     nav_dists: np.ndarray  # [m] navigable ground points
     nav_angles: np.ndarray  # [rad]
-    obs_dists: np.ndarray  # [m] obstacle points (in view, neither terrain nor rock)
-    obs_angles: np.ndarray  # [rad]
+    obs_dists: np.ndarray = _OnFirstRead()  # [m] obstacle points (in view, neither terrain nor rock)
+    obs_angles: np.ndarray = _OnFirstRead()  # [rad]
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
@@ -186,12 +209,18 @@ class Perceiver:
         forward = self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]
         left = self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]
         dists, angles = to_polar(forward, left)
-        self._dists, self._angles = dists.ravel().astype(np.float32), angles.ravel().astype(np.float32)
-        # The mapping lattice: every map_stride-th top-down pixel within map_range.
+        # Per top-down pixel, distance + 1j·angle as float32 pairs: one boolean gather fetches both.
+        self._polar = (dists.astype(np.float32) + 1j * angles.astype(np.float32)).ravel().astype(np.complex64)
+        # The mapping lattice: every map_stride-th top-down pixel within map_range, as flat
+        # top-down indices and their rover-frame forward + 1j·left [m] (so that a complex
+        # multiply by the heading rotates them into the world frame).
         stride = config.map_stride
-        self._lattice_in_range = (dists[::stride, ::stride] <= config.map_range).astype(np.uint8)
-        self._lattice_forward = forward[::stride, ::stride].ravel().astype(np.float32)
-        self._lattice_left = left[::stride, ::stride].ravel().astype(np.float32)
+        lattice = np.zeros((TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH), bool)
+        lattice[::stride, ::stride] = True
+        self._lattice = np.flatnonzero(lattice & (dists <= config.map_range))
+        self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
+        # Beyond this distance from every map edge [m], every lattice point lies on the map.
+        self._inland = config.map_range + 1.0
         self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
                                     [max(forward.min(), config.camera_forward + 0.05), left.max(), 1.0],
                                     [max(forward.min(), config.camera_forward + 0.05), left.min(), 1.0]])
@@ -228,7 +257,7 @@ class Perceiver:
         area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), frame)
         if area <= 0 or visible is None:
             return 0
-        return int(np.clip(np.floor(visible[:, 0, 1].min()) - 1, 0, IMAGE_HEIGHT - 1))
+        return min(max(math.floor(visible[:, 0, 1].min()) - 1, 0), IMAGE_HEIGHT - 1)
 
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""
@@ -250,39 +279,48 @@ class Perceiver:
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
-        nav_idx = np.flatnonzero(flat == NAVIGABLE)
-        obs_idx = np.flatnonzero(flat == OBSTACLE)
+        nav = self._polar[flat == NAVIGABLE]
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
-            nav_dists=self._dists.take(nav_idx), nav_angles=self._angles.take(nav_idx),
-            obs_dists=self._dists.take(obs_idx), obs_angles=self._angles.take(obs_idx),
+            nav_dists=nav.real.copy(), nav_angles=nav.imag.copy(),
+            obs_dists=lambda: self._polar[flat == OBSTACLE].real.copy(),
+            obs_angles=lambda: self._polar[flat == OBSTACLE].imag.copy(),
             labels=labels,
         )
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
             perception.origin = (pose.x, pose.y)
-            stride = cfg.map_stride
-            lattice = (labels[::stride, ::stride] * self._lattice_in_range).ravel()
-            seen = np.flatnonzero(lattice)
+            classes = flat.take(self._lattice)
+            seen = classes != 0
             cells, kept = self._world_cells(seen, pose)
-            classes = lattice.take(seen)[kept]
+            classes = classes[seen]
+            if kept is not None:
+                classes = classes[kept]
             perception.nav_cells = cells[classes == NAVIGABLE]
             perception.obs_cells = cells[classes == OBSTACLE]
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
             self._locate_rocks(rock, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, idx: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-        """(flat world cell y·size + x of the on-map points, which of the lattice points ``idx`` are on the map)."""
-        wx, wy = rover_to_world(self._lattice_forward.take(idx), self._lattice_left.take(idx), pose)
-        # floor() for anything above -1 m, and at most -1 below: off-map either way.
-        xi = (wx + 1.0).astype(np.int32) - 1
-        yi = (wy + 1.0).astype(np.int32) - 1
+    def _world_cells(self, seen: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
+        """(flat world cell y·size + x of the on-map points, which of the ``seen`` lattice points are on
+        the map; None when all are, as for any rover more than map_range + 1 m inside the map).
+
+        :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
+        for anything above -1 m (and lands at most at -1 below: off-map either way).
+        """
+        yaw = math.radians(pose.yaw)
+        world = self._lattice_points[seen] * np.complex64(complex(math.cos(yaw), math.sin(yaw)))
+        world += np.complex64(complex(pose.x + 1.0, pose.y + 1.0))
+        xi, yi = world.real.astype(np.int32), world.imag.astype(np.int32)
         size = self.world_size
-        kept = (xi.astype(np.uint32) < size) & (yi.astype(np.uint32) < size)
-        return (yi[kept] * size + xi[kept]).astype(np.int64), kept
+        cells = yi * size + xi - (size + 1)
+        if self._inland <= min(pose.x, pose.y) and max(pose.x, pose.y) <= size - self._inland:
+            return cells.astype(np.int64), None
+        kept = ((xi - 1).astype(np.uint32) < size) & ((yi - 1).astype(np.uint32) < size)
+        return cells[kept].astype(np.int64), kept
 
     def _locate_rocks(self, rock: np.ndarray, first_row: int, to_ground: np.ndarray, pose: Pose,
                       perception: Perception) -> None:
