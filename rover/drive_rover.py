@@ -1,18 +1,16 @@
 """``rover drive``: serve the Unity simulator (Autonomous Mode) over Socket.IO.
 
-eventlet + :class:`rover.sio_compat.LegacyServer` (python-socketio 5 adapted to the
-simulator's Socket.IO v2 client). Every ``telemetry`` event gets exactly one reply
+eventlet + Flask + :class:`rover.sio_compat.LegacyServer` (python-socketio 5 adapted to
+the simulator's Socket.IO v2 client). Every ``telemetry`` event gets exactly one reply
 from :meth:`Controller.handle`, which never raises. One Controller lives as long as the
 server, so a reconnecting simulator continues the same mission. HTTP endpoints for tools:
-``GET /map`` (the world map as a lossless PNG) and ``GET /status`` (JSON), served by a
-few lines of plain WSGI (a web framework would double the server's start-up time).
+``GET /map`` (the world map as a lossless PNG) and ``GET /status`` (JSON).
 """
 
 from __future__ import annotations
 
 import argparse
 import binascii
-import json
 import logging
 import os
 import signal
@@ -35,6 +33,7 @@ with warnings.catch_warnings():
     import eventlet.wsgi
 
 import socketio  # noqa: E402  (after eventlet, whose import the filter above covers)
+from flask import Flask, Response, jsonify  # noqa: E402
 
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
@@ -143,8 +142,10 @@ class DriveServer:
             async_mode="eventlet", async_handlers=False, json=OrjsonCodec,
             max_http_buffer_size=controller.config.server.max_message_bytes)
         self.sio.on("telemetry", self._on_telemetry)
-        self.wsgi = socketio.WSGIApp(self.sio, self._tools)
-        self._routes = {"/map": self._map_png, "/status": self._status_json}
+        self.app = Flask(__name__)
+        self.app.add_url_rule("/map", "map", self._map_png)
+        self.app.add_url_rule("/status", "status", self._status_json)
+        self.wsgi = socketio.WSGIApp(self.sio, self.app)
 
     def serve(self, listener, stopped: Callable[[], bool], poll: float = 0.1) -> None:
         """Serve on an eventlet listening socket until ``stopped()`` is true (checked every ``poll`` s).
@@ -178,29 +179,15 @@ class DriveServer:
             self.recorder.close()
             self.recorder = None
 
-    def _tools(self, environ: dict, start_response) -> list[bytes]:
-        """The WSGI app for everything that is not Socket.IO: GET (or HEAD) /map and /status."""
-        route = self._routes.get(environ.get("PATH_INFO", ""))
-        method = environ.get("REQUEST_METHOD", "GET")
-        if route is None:
-            status, content_type, body, extra = "404 Not Found", "text/plain", b"not found: try /map or /status\n", []
-        elif method not in ("GET", "HEAD"):
-            status, content_type, body, extra = "405 Method Not Allowed", "text/plain", b"GET only\n", [
-                ("Allow", "GET, HEAD")]
-        else:
-            (status, content_type, body), extra = route(), []
-        start_response(status, [("Content-Type", content_type), ("Content-Length", str(len(body))), *extra])
-        return [b"" if method == "HEAD" else body]
-
-    def _map_png(self) -> tuple[str, str, bytes]:
+    def _map_png(self) -> Response:
         image = self.controller.state.worldmap.image()
         ok, png = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
         if not ok:
-            return "500 Internal Server Error", "text/plain", b"map encoding failed\n"
-        return "200 OK", "image/png", png.tobytes()
+            return Response("map encoding failed", status=500)
+        return Response(png.tobytes(), mimetype="image/png")
 
-    def _status_json(self) -> tuple[str, str, bytes]:
-        return "200 OK", "application/json", json.dumps(self.controller.status()).encode() + b"\n"
+    def _status_json(self) -> Response:
+        return jsonify(self.controller.status())
 
 
 class _WsgiLog:

@@ -310,7 +310,8 @@ def test_tool_endpoints_refuse_other_paths_and_methods(server):
 
     assert request("/nowhere")[0] == 404
     status, headers, _ = request("/status", "POST")
-    assert status == 405 and headers["Allow"] == "GET, HEAD"
+    assert status == 405 and {"GET", "HEAD"} <= {m.strip() for m in headers["Allow"].split(",")} and \
+        "POST" not in headers["Allow"]
     status, headers, body = request("/status", "HEAD")
     assert status == 200 and headers["Content-Type"] == "application/json" and body == b""
     status, headers, body = request("/status")
