@@ -30,10 +30,13 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 import socket
+import struct
 import time
 
+import numpy as np
 import websocket
 
 log = logging.getLogger(__name__)
@@ -41,6 +44,40 @@ log = logging.getLogger(__name__)
 FRAGMENT_BYTES = 1016  # websocket-sharp's fragment length for outgoing text messages
 SOCKET_IO_PATH = "/socket.io/?EIO=4&transport=websocket"
 _EVENT_PREFIX = re.compile(r"42(/[^,\[]*,)?\d*")  # 42, optional "/nsp,", optional ack id
+
+
+def text_frames(payload: bytes, fragment_bytes: int, mask_keys: bytes) -> bytes:
+    """One text message as client frames on the wire: ``fragment_bytes`` fragments, each masked.
+
+    The masking (payload XOR its fragment's 4-byte key) runs on all fragments at once as 32-bit
+    words; ``mask_keys`` holds 4 bytes per fragment, ``-(-len(payload) // fragment_bytes)`` or 1.
+    """
+    count = max(1, -(-len(payload) // fragment_bytes))
+    if len(mask_keys) != 4 * count:
+        raise ValueError(f"{count} fragments need {4 * count} mask key bytes, got {len(mask_keys)}")
+    data = np.frombuffer(payload, np.uint8)
+    words = np.zeros((count, -(-fragment_bytes // 4) * 4), np.uint8)
+    full = len(payload) // fragment_bytes
+    words[:full, :fragment_bytes] = data[:full * fragment_bytes].reshape(full, fragment_bytes)
+    rest = data[full * fragment_bytes:]
+    if full < count:
+        words[full, :rest.size] = rest
+    keys = np.frombuffer(mask_keys, np.uint32).reshape(count, 1)
+    masked = (words.view(np.uint32) ^ keys).view(np.uint8)
+    parts = []
+    for index in range(count):
+        length = fragment_bytes if index < full else rest.size
+        first = (0x80 if index == count - 1 else 0) | (websocket.ABNF.OPCODE_TEXT if index == 0
+                                                       else websocket.ABNF.OPCODE_CONT)
+        if length < 126:
+            parts.append(struct.pack("!BB", first, 0x80 | length))
+        elif length < 1 << 16:
+            parts.append(struct.pack("!BBH", first, 0x80 | 126, length))
+        else:
+            parts.append(struct.pack("!BBQ", first, 0x80 | 127, length))
+        parts.append(mask_keys[4 * index:4 * index + 4])
+        parts.append(masked[index, :length].tobytes())
+    return b"".join(parts)
 
 
 class LegacyProtocolError(ConnectionError):
@@ -98,16 +135,19 @@ class LegacyClient:
         self.send_text("42" + json.dumps([name, payload], separators=(",", ":"), ensure_ascii=False))
 
     def send_text(self, text: str) -> None:
-        """Send one text message, split into masked fragments of ``fragment_bytes`` when longer."""
+        """Send one text message, split into masked fragments of ``fragment_bytes`` when longer.
+
+        All fragments leave in one write (not one send per fragment: the syscalls were most of
+        the cost of a telemetry message).
+        """
         ws = self._require()
         raw = text.encode("utf-8")
-        if len(raw) <= self.fragment_bytes:
-            ws.send_frame(websocket.ABNF.create_frame(raw, websocket.ABNF.OPCODE_TEXT))
-            return
-        chunks = [raw[i:i + self.fragment_bytes] for i in range(0, len(raw), self.fragment_bytes)]
-        for index, chunk in enumerate(chunks):
-            opcode = websocket.ABNF.OPCODE_TEXT if index == 0 else websocket.ABNF.OPCODE_CONT
-            ws.send_frame(websocket.ABNF.create_frame(chunk, opcode, fin=int(index == len(chunks) - 1)))
+        count = max(1, -(-len(raw) // self.fragment_bytes))
+        wire = text_frames(raw, self.fragment_bytes, os.urandom(4 * count))
+        with ws.lock:
+            if ws.sock is None:
+                raise ConnectionError("LegacyClient is not connected")
+            ws.sock.sendall(wire)
 
     def receive_event(self, timeout: float | None = None) -> tuple[str, dict]:
         """Wait for the next ``42`` event and return (name, data); data is ``{}`` for ``[name]``.

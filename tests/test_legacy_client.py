@@ -12,8 +12,9 @@ import threading
 
 import numpy as np
 import pytest
+import websocket
 
-from rover.legacy_client import FRAGMENT_BYTES, LegacyClient, LegacyProtocolError
+from rover.legacy_client import FRAGMENT_BYTES, LegacyClient, LegacyProtocolError, text_frames
 
 WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 
@@ -191,3 +192,22 @@ def test_fast_unmasking_equals_eventlets_byte_loop():
         for offset in (0, 1, 2, 3, 1016):
             for length in {None, size, max(size - 3, 0)}:
                 assert unmask(data, mask, length, offset) == reference(data, mask, length, offset)
+
+
+@pytest.mark.parametrize("size", [0, 1, 125, 126, 1015, 1016, 1017, 3000, 70000])
+def test_one_buffer_framing_equals_websocket_clients_frame_by_frame(size):
+    """text_frames writes what websocket-client's ABNF would for each fragment with the same mask keys."""
+    rng = np.random.default_rng(size)
+    payload = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+    count = max(1, -(-size // FRAGMENT_BYTES))
+    keys = rng.integers(0, 256, 4 * count, dtype=np.uint8).tobytes()
+    expected = b""
+    for index in range(count):
+        chunk = payload[index * FRAGMENT_BYTES:(index + 1) * FRAGMENT_BYTES]
+        frame = websocket.ABNF.create_frame(chunk, websocket.ABNF.OPCODE_TEXT if index == 0
+                                            else websocket.ABNF.OPCODE_CONT, fin=int(index == count - 1))
+        frame.get_mask_key = lambda _length, key=keys[4 * index:4 * index + 4]: key
+        expected += frame.format()
+    assert text_frames(payload, FRAGMENT_BYTES, keys) == expected
+    with pytest.raises(ValueError, match="mask key"):
+        text_frames(payload, FRAGMENT_BYTES, keys[:-1])
