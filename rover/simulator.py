@@ -47,6 +47,9 @@ from rover.world import World
 
 COMMAND_EVENTS = ("data", "manual", "pickup", "fixed_turn", "open")
 _BASE64_TEXT = re.compile(r"[A-Za-z0-9+/]*={0,2}")
+# .NET float.Parse's default style per culture: sign, grouped integer part, decimal part, exponent.
+_NUMBER = {culture: re.compile(rf"([+-]?)([0-9{re.escape(group)}]*)(?:{re.escape(decimal)}([0-9]*))?(?:[eE]([+-]?[0-9]+))?")
+           for culture, decimal, group in (("en", ".", ","), ("de", ",", "."))}
 
 
 class CommandDropped(ValueError):
@@ -62,10 +65,8 @@ def parse_dotnet_float(value: object, culture: str) -> float:
     """
     if not isinstance(value, str):
         raise CommandDropped(f"expected a string value, got {type(value).__name__}")
-    decimal, group = (",", ".") if culture == "de" else (".", ",")
-    text = value.strip()
-    match = re.fullmatch(r"([+-]?)([0-9" + re.escape(group) + r"]*)(?:" + re.escape(decimal)
-                         + r"([0-9]*))?(?:[eE]([+-]?[0-9]+))?", text)
+    group = "." if culture == "de" else ","
+    match = _NUMBER[culture].fullmatch(value.strip())
     if not match or not any(ch.isdigit() for ch in (match.group(2) or "") + (match.group(3) or "")):
         raise CommandDropped(f"cannot parse {value[:30]!r} as a number in culture {culture!r}")
     sign, whole, fraction, exponent = match.groups()
@@ -80,6 +81,12 @@ def parse_dotnet_float(value: object, culture: str) -> float:
 def _check_base64(value: object, name: str) -> None:
     if not isinstance(value, str):
         raise CommandDropped(f"{name}: expected a base64 string, got {type(value).__name__}")
+    if len(value) % 4 == 0 and not value.endswith("==="):
+        try:  # canonical base64, as controllers send it: one C pass instead of two regex scans
+            binascii.a2b_base64(value, strict_mode=True)
+            return
+        except ValueError:
+            pass  # whitespace or worse: the full .NET rules below decide
     compact = "".join(value.split())
     if len(compact) % 4 or not _BASE64_TEXT.fullmatch(compact):
         raise CommandDropped(f"{name}: invalid base64")

@@ -80,6 +80,16 @@ def test_commands_the_simulator_throws_on_are_dropped_and_counted(sim, payload):
     assert sim.applied.throttle == 0.0
 
 
+@pytest.mark.parametrize("inset, accepted", [
+    ("QUJD", True), ("QUI=", True), ("QQ==", True),
+    ("QU JD", True), ("QUJD\n", True),  # Convert.FromBase64String skips whitespace
+    ("QUJD====", False), ("QUJD=", False), ("QU=D", False), ("QUJ", False), ("QUJ*", False), ("QUJDé", False),
+])
+def test_inset_images_are_checked_by_the_dotnet_base64_rules(sim, inset, accepted):
+    telemetry, _, _, _, info = sim.step("data", data(inset_image1=inset))
+    assert (telemetry is not None) == accepted and info["dropped_commands"] == (0 if accepted else 1)
+
+
 def test_float_parse_follows_the_culture():
     assert parse_dotnet_float("0.25", "en") == 0.25
     assert parse_dotnet_float("0,25", "de") == 0.25
