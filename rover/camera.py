@@ -1,11 +1,16 @@
 """The rover camera: a 320x160 pinhole (sim-facts §1) rendered from the world's heightfield.
 
-Rendering is done in two steps so that it stays under a couple of milliseconds:
+Rendering takes two steps, kept well under 2 ms a frame:
 
 1. A *level* view (yaw only, slightly larger than the output) is ray-marched per image column,
    voxel-space style: sample the terrain at increasing depth along each column's vertical
    plane, project each sample's height to an image row, and let the running minimum of those
-   rows decide occlusion. Each pixel takes the colour of the first sample that reaches its row.
+   rows decide occlusion. Each pixel takes the colour of the nearest sample that reaches its
+   row. The costs are paid once where possible: colour and height sit in one 16-bit texture
+   (one remap fetches both), mip-mapped so that far samples read small cached levels; the
+   running minimum takes log2(samples) whole-array passes; and the sample a pixel shows comes
+   from counting, per column, the samples that reach each row (a histogram and its cumulative
+   sum) instead of a loop over rows. Only the part of the level view the output needs is marched.
 2. Pitch and roll rotate the camera about its centre, which for a pinhole is exactly the
    homography K·R·K⁻¹ (cv2.warpPerspective).
 
@@ -73,6 +78,18 @@ def body_rotation(pitch_deg: float, roll_deg: float) -> np.ndarray:
 _TO_OPENCV = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], np.float64)
 
 
+def _running_min(values: np.ndarray) -> np.ndarray:
+    """np.minimum.accumulate down axis 0 in log2(rows) whole-array passes (accumulate walks row by row)."""
+    current, scratch = values, np.empty_like(values)
+    step = 1
+    while step < len(current):
+        scratch[:step] = current[:step]
+        np.minimum(current[step:], current[:-step], out=scratch[step:])
+        current, scratch = scratch, current
+        step *= 2
+    return current
+
+
 class Renderer:
     """Renders camera frames of one world; everything independent of the pose is computed once."""
 
@@ -80,112 +97,166 @@ class Renderer:
         self.world = world
         self.model = model
         m = model
-        self.level_width = m.width + 2 * m.margin
-        self.level_height = m.height + 2 * m.margin
+        self.level_width = width = m.width + 2 * m.margin
+        self.level_height = height = m.height + 2 * m.margin
         self.level_cx = m.cx + m.margin
         self.level_cy = m.cy + m.margin
-        rows_below = np.arange(self.level_height - 1, math.floor(self.level_cy) + 1, -1, dtype=np.float64)
+        rows_below = np.arange(height - 1, math.floor(self.level_cy) + 1, -1, dtype=np.float64)
         near = m.focal * m.nominal_height / (rows_below - self.level_cy)
         far_count = int(math.ceil(math.log(m.far / near[-1]) / math.log(m.far_ratio)))
         far = near[-1] * m.far_ratio ** np.arange(1, far_count + 1)
         self.depths = np.concatenate([near, far]).astype(np.float32)  # [m] along the camera axis
-        columns = np.arange(self.level_width, dtype=np.float32)
-        self.lateral = ((self.level_cx - columns) / m.focal).astype(np.float32)  # left per metre ahead
-        self.columns = np.broadcast_to(np.arange(self.level_width), (len(self.depths), self.level_width))
-        self.sample_index = np.broadcast_to(np.arange(len(self.depths))[:, None], self.columns.shape)
-        count, height = len(self.depths), self.level_height
-        # Gather table: one row per depth sample (filled per frame), then one sky row per image row,
-        # stored bottom-up so that the running minimum down the rows keeps each row's own sky.
-        self.colours = np.zeros((count + height, self.level_width, 4), np.uint8)  # RGBA: 4 channels remap faster
-        t = np.clip(np.arange(height, dtype=np.float32) / self.level_cy, 0, 1)[::-1, None]
+        count = len(self.depths)
+        if count > 255 or height > 255:
+            raise ValueError(f"{count} depth samples, {height} level rows: rows and counts are kept in uint8 (<= 255)")
+        columns = np.arange(width, dtype=np.float32)
+        lateral = (self.level_cx - columns) / m.focal  # [m] left per metre ahead
+        self.depth_grid = np.ascontiguousarray(np.broadcast_to(self.depths[:, None], (count, width)))
+        self.depth_lateral = (self.depth_grid * lateral).astype(np.float32)
+        self.row_scale = (m.focal / self.depth_grid).astype(np.float32)  # [px/m] image rows per metre of height
+        self.textures = self._texture_levels(world)
+        self.code_scale = self.row_scale * np.float32(self.height_step)  # [px] image rows per height code
+        self.sample_columns = np.ascontiguousarray(np.broadcast_to(np.arange(width, dtype=np.int32), (count, width)))
+        self.column_map = np.ascontiguousarray(np.broadcast_to(columns, (height, width)))
+        t = np.clip(np.arange(height, dtype=np.float32) / self.level_cy, 0, 1)[:, None]
         sky = np.asarray(SKY_TOP, np.float32) * (1 - t) + np.asarray(SKY_HORIZON, np.float32) * t
-        self.colours[count:, :, :3] = sky[:, None, :].astype(np.uint8)
-        self.first_template = np.empty((height + 1, self.level_width), np.int16)
-        self.first_template[:height] = (count + height - 1 - np.arange(height))[:, None]
-        self.first_template[height] = count
-        self.albedo = np.ascontiguousarray(np.dstack([world.albedo, np.zeros(world.albedo.shape[:2], np.uint8)]))
-        self.heights = np.ascontiguousarray(world.heights, np.float32)
+        self.sky = np.zeros((height, width, 4), np.uint8)
+        self.sky[..., :3] = sky[:, None, :].astype(np.uint8)
         self.inverse_intrinsics = np.linalg.inv(m.intrinsics)
         self.level_intrinsics = np.array([[m.focal, 0, self.level_cx], [0, m.focal, self.level_cy], [0, 0, 1]])
-        self.depth_grid = np.ascontiguousarray(np.broadcast_to(self.depths[:, None], self.columns.shape))
-        self.depth_lateral = (self.depth_grid * self.lateral).astype(np.float32)
-        self.row_scale = (m.focal / self.depth_grid).astype(np.float32)
-        self.column_map = np.ascontiguousarray(
-            np.broadcast_to(columns, (self.level_height, self.level_width)), np.float32)
-        self.starts = np.ones(self.columns.shape, bool)
-        self.depths_or_sky = np.append(self.depths, np.full(height, np.inf, np.float32))
+        self.depths_or_sky = np.append(self.depths, np.float32(np.inf))
+        self._grounds: dict[tuple[float, float], float] = {}
 
-    def _march(self, pose: CameraPose) -> tuple[np.ndarray, np.ndarray]:
-        """Level view: (image RGBA uint8, per-pixel index into ``self.depths_or_sky``; >= len(depths) is sky)."""
+    def _texture_levels(self, world: World) -> list[tuple[int, int, float, np.ndarray]]:
+        """(first, end depth sample, cell size [m], texture) per mip level; texture = R, G, B, height code (uint16).
+
+        One 4-channel remap then fetches colour and height together. A sample reads the coarsest
+        level whose cells are no wider than its column spacing (depth / focal), as a mip-mapped
+        terrain would: far samples read a small texture that stays in cache.
+        """
+        heights = world.heights.astype(np.float64)
+        self.height_base = float(heights.min())
+        self.height_step = max(float(heights.max()) - self.height_base, 1e-3) / 65535.0  # [m] per code
+        texture = np.empty(heights.shape + (4,), np.uint16)
+        texture[..., :3] = world.albedo
+        texture[..., 3] = np.rint((heights - self.height_base) / self.height_step)
+        spacing = self.depths / self.model.focal / world.resolution  # [fine cells] between columns
+        wanted = np.floor(np.log2(np.maximum(spacing, 1.0))).astype(int)
+        levels = []
+        for level in range(int(wanted.max()) + 1):
+            if level > 0:
+                texture = cv2.resize(texture, (max(texture.shape[1] // 2, 1), max(texture.shape[0] // 2, 1)),
+                                     interpolation=cv2.INTER_AREA)
+            samples = np.flatnonzero(wanted == level)
+            if samples.size:
+                cell = world.resolution * world.heights.shape[1] / texture.shape[1]
+                levels.append((int(samples[0]), int(samples[-1]) + 1, cell, texture))
+        return levels
+
+    def _window(self, homography: np.ndarray | None) -> tuple[int, int, int, int]:
+        """Level-view rows and columns (r0, r1, c0, c1) that the output image samples."""
+        m = self.model
+        if homography is None:
+            return m.margin, m.margin + m.height, m.margin, m.margin + m.width
+        corners = np.array([[-0.5, -0.5, 1], [m.width - 0.5, -0.5, 1], [-0.5, m.height - 0.5, 1],
+                            [m.width - 0.5, m.height - 0.5, 1]]) @ homography.T
+        u, v = corners[:, 0] / corners[:, 2], corners[:, 1] / corners[:, 2]
+        c0 = min(max(math.floor(u.min()) - 1, 0), self.level_width - 1)
+        r0 = min(max(math.floor(v.min()) - 1, 0), self.level_height - 1)
+        c1 = max(min(math.ceil(u.max()) + 2, self.level_width), c0 + 1)
+        r1 = max(min(math.ceil(v.max()) + 2, self.level_height), r0 + 1)
+        return r0, r1, c0, c1
+
+    def _march(self, pose: CameraPose, window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """The level view inside ``window``: (RGBA uint8 image, per-pixel index into ``self.depths``;
+        ``len(self.depths)`` for sky)."""
+        r0, r1, c0, c1 = window
+        rows_out, cols_out = r1 - r0, c1 - c0
+        count = len(self.depths)
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
-        inv_res = 1.0 / self.world.resolution
-        map_x = cv2.addWeighted(self.depth_grid, c * inv_res, self.depth_lateral, -s * inv_res,
-                                pose.x * inv_res - 0.5)
-        map_z = cv2.addWeighted(self.depth_grid, s * inv_res, self.depth_lateral, c * inv_res,
-                                pose.z * inv_res - 0.5)
-        heights = cv2.remap(self.heights, map_x, map_z, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        count = len(self.depths)
-        cv2.remap(self.albedo, map_x, map_z, cv2.INTER_LINEAR, dst=self.colours[:count],
-                  borderMode=cv2.BORDER_REPLICATE)
-        rows = self.level_cy - self.row_scale * (heights - np.float32(pose.height))
-        first_row = np.clip(np.ceil(rows), 0, self.level_height).astype(np.int16)
-        first_row = np.minimum.accumulate(first_row, axis=0)
-        starts = self.starts
-        np.less(first_row[1:], first_row[:-1], out=starts[1:])
-        first = self.first_template.copy()
-        first[first_row[starts], self.columns[starts]] = self.sample_index[starts]
-        index = np.minimum.accumulate(first[:-1], axis=0)
-        image = cv2.remap(self.colours, self.column_map, index.astype(np.float32), cv2.INTER_NEAREST)
+        fetched = np.empty((count, cols_out, 4), np.uint16)
+        for start, end, cell, texture in self.textures:
+            g = 1.0 / cell
+            depth, lateral = self.depth_grid[start:end, c0:c1], self.depth_lateral[start:end, c0:c1]
+            map_x = cv2.addWeighted(depth, c * g, lateral, -s * g, pose.x * g - 0.5)
+            map_z = cv2.addWeighted(depth, s * g, lateral, c * g, pose.z * g - 0.5)
+            cv2.remap(texture, map_x, map_z, cv2.INTER_LINEAR, dst=fetched[start:end],
+                      borderMode=cv2.BORDER_REPLICATE)
+        # Window row where each sample's terrain top appears: cy - f * (terrain - camera height) / depth.
+        terrain = cv2.multiply(cv2.extractChannel(fetched, 3), self.code_scale[:, c0:c1], dtype=cv2.CV_32F)
+        rows = cv2.addWeighted(self.row_scale[:, c0:c1], pose.height - self.height_base, terrain, -1.0,
+                               self.level_cy - r0)
+        cv2.max(cv2.min(rows, float(rows_out), dst=rows), 0.0, dst=rows)
+        first_row = _running_min(np.ceil(rows, out=rows).astype(np.uint8))  # nearer terrain occludes
+        # Pixel row r shows the nearest sample whose first row is <= r: count minus how many are.
+        cells = np.multiply(first_row, cols_out, dtype=np.int32)
+        cells += self.sample_columns[:, :cols_out]
+        per_row = np.bincount(cells.ravel(), minlength=(rows_out + 1) * cols_out)[:rows_out * cols_out]
+        reached = cv2.integral(per_row.reshape(rows_out, cols_out).astype(np.uint8))
+        visible = cv2.subtract(reached[1:, 1:], reached[1:, :-1])  # samples reaching the pixel's row or above
+        index = np.subtract(count, visible, dtype=np.float32)  # count, past the table's end, where none does: sky
+        image = cv2.remap(fetched.astype(np.uint8), self.column_map[:rows_out, :cols_out], index, cv2.INTER_NEAREST)
+        cv2.copyTo(self.sky[r0:r1, c0:c1], (visible == 0).view(np.uint8), image)
         return image, index
 
-    def _draw_samples(self, image: np.ndarray, index: np.ndarray, pose: CameraPose,
-                      samples: np.ndarray) -> None:
-        """Depth-tested yellow ellipses for samples: rows (x, z, size [m]) in world coordinates."""
-        if len(samples) == 0:
-            return
+    def _ground(self, x: float, z: float) -> float:
+        """Terrain height [m] under a sample, remembered: samples stay put for hundreds of frames."""
+        key = (x, z)
+        if key not in self._grounds:
+            if len(self._grounds) >= 256:
+                self._grounds.clear()
+            self._grounds[key] = float(self.world.height_at(x, z))
+        return self._grounds[key]
+
+    def _draw_samples(self, image: np.ndarray, index: np.ndarray, pose: CameraPose, samples: np.ndarray,
+                      origin: tuple[int, int]) -> None:
+        """Depth-tested yellow ellipses for samples (rows x, z, size [m]) on :meth:`_march`'s level view
+        ``image`` and ``index``; ``origin`` is the image's (row, col) in the whole level view."""
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
+        dx, dz = samples[:, 0] - pose.x, samples[:, 1] - pose.z
+        ahead = dx * c + dz * s
+        near = (ahead >= 0.15) & (ahead <= 40)
+        if not near.any():
+            return
         f = self.model.focal
-        grounds = self.world.height_at(samples[:, 0], samples[:, 1])
-        for (x, z, size), ground in zip(samples, grounds):
-            dx, dz = x - pose.x, z - pose.z
-            ahead = dx * c + dz * s
-            if ahead < 0.15 or ahead > 40:
+        grounds = [self._ground(x, z) for x, z in samples[near, :2].tolist()]
+        rows_out, cols_out = image.shape[:2]
+        for ahead_m, left, radius, ground in zip(ahead[near].tolist(), (-dx * s + dz * c)[near].tolist(),
+                                                (samples[near, 2] / 2).tolist(), grounds):
+            u = self.level_cx - origin[1] - f * left / ahead_m
+            v = self.level_cy - origin[0] - f * (ground + 0.9 * radius - pose.height) / ahead_m
+            rx, ry = max(f * radius / ahead_m, 0.5), max(0.9 * f * radius / ahead_m, 0.5)  # example_rock1: about as tall as wide
+            x0, x1 = max(int(u - rx - 1), 0), min(int(u + rx + 2), cols_out)
+            y0, y1 = max(int(v - ry - 1), 0), min(int(v + ry + 2), rows_out)
+            if x1 <= x0 or y1 <= y0:
                 continue
-            left = -dx * s + dz * c
-            radius = size / 2
-            u = self.level_cx - f * left / ahead
-            v = self.level_cy - f * (ground + 0.9 * radius - pose.height) / ahead
-            rx, ry = f * radius / ahead, 0.9 * f * radius / ahead  # example_rock1: about as tall as wide
-            x0, x1 = int(u - rx - 1), int(u + rx + 2)
-            y0, y1 = int(v - ry - 1), int(v + ry + 2)
-            if x1 <= 0 or y1 <= 0 or x0 >= self.level_width or y0 >= self.level_height:
-                continue
-            x0, y0 = max(x0, 0), max(y0, 0)
-            x1, y1 = min(x1, self.level_width), min(y1, self.level_height)
-            yy, xx = np.mgrid[y0:y1, x0:x1]
-            inside = ((xx - u) / max(rx, 0.5)) ** 2 + ((yy - v) / max(ry, 0.5)) ** 2 <= 1.0
-            inside &= self.depths_or_sky[index[y0:y1, x0:x1]] > ahead - radius
-            shade = np.clip(1.05 - 0.35 * (yy - v) / max(ry, 0.5), 0.6, 1.1)[..., None]
-            patch = image[y0:y1, x0:x1]
+            down = (np.arange(y0, y1) - v) / ry  # [radii] below the centre
+            across = (np.arange(x0, x1) - u) / rx
+            inside = down[:, None] ** 2 + across[None, :] ** 2 <= 1.0
+            inside &= self.depths_or_sky[index[y0:y1, x0:x1].astype(np.intp)] > ahead_m - radius
+            shade = np.clip(1.05 - 0.35 * down, 0.6, 1.1)[:, None]  # lit from above
             lit = np.clip(np.asarray(SAMPLE_COLOUR, np.float32) * shade, 0, 255).astype(np.uint8)
-            patch[..., :3][inside] = lit[inside]
+            patch = image[y0:y1, x0:x1, :3]
+            patch[inside] = np.broadcast_to(lit[:, None, :], patch.shape)[inside]
 
     def render(self, pose: CameraPose, samples: np.ndarray | None = None) -> np.ndarray:
         """The (160, 320, 3) RGB uint8 frame for a camera pose; ``samples`` rows are (x, z, size)."""
-        image, index = self._march(pose)
-        if samples is not None:
-            self._draw_samples(image, index, pose, samples)
         m = self.model
-        if pose.pitch == 0.0 and pose.roll == 0.0:
-            view = image[m.margin:m.margin + m.height, m.margin:m.margin + m.width]
-        else:
+        homography = None
+        if pose.pitch != 0.0 or pose.roll != 0.0:
             rotation = _TO_OPENCV @ body_rotation(pose.pitch, pose.roll) @ _TO_OPENCV.T
             homography = self.level_intrinsics @ rotation @ self.inverse_intrinsics
-            view = cv2.warpPerspective(image, homography, (m.width, m.height),
-                                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        return cv2.cvtColor(view, cv2.COLOR_RGBA2RGB)
+        window = self._window(homography)
+        image, index = self._march(pose, window)
+        if samples is not None and len(samples):
+            self._draw_samples(image, index, pose, samples, (window[0], window[2]))
+        if homography is not None:
+            shift = np.array([[1.0, 0, -window[2]], [0, 1.0, -window[0]], [0, 0, 1]])
+            image = cv2.warpPerspective(image, shift @ homography, (m.width, m.height),
+                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.cvtColor(image, cv2.COLOR_RGBA2RGB)
 
 
 def camera_pose(body, params) -> CameraPose:

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rover.camera import CameraModel, CameraPose, Renderer, camera_pose
+from rover.camera import _TO_OPENCV, CameraModel, CameraPose, Renderer, _running_min, body_rotation, camera_pose
 from rover.config import PerceptionConfig
 from rover.dynamics import BodyState, SimParams, settle
 from rover.perception import color_thresh
@@ -91,6 +91,32 @@ def test_a_level_rover_renders_the_calibration_grid_within_two_pixels():
     # The photo's longitudinal lines meet 0.8 px above the image centre (sim-facts §1): a rover
     # pitched 0.4 deg nose down. Rendered so, every line falls within a pixel.
     assert max(grid_deviations(0.4)) <= 1.0
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3, 64, 160])
+def test_running_min_by_doubling_equals_numpys_accumulate(rows):
+    values = np.random.default_rng(rows).integers(0, 209, (rows, 37)).astype(np.uint8)
+    assert np.array_equal(_running_min(values.copy()), np.minimum.accumulate(values, axis=0))
+
+
+def test_marching_only_the_window_the_output_needs_equals_warping_the_whole_level_view():
+    flat = flat_world()
+    heights = flat.heights.copy()
+    heights[1030:1090, 1050:1110] = (np.hypot(*np.mgrid[-30:30, -30:30]) < 25) * 1.2  # 3-5 m ahead, to the left
+    speckled = np.random.default_rng(0).integers(40, 250, flat.albedo.shape, dtype=np.uint8)  # no two columns alike
+    world = replace(flat, heights=heights, albedo=speckled)
+    renderer = Renderer(world)
+    m = renderer.model
+    for x, pitch, roll in ((100.0, 0.0, 0.0), (100.0, 2.5, -1.0), (100.0, -6.0, 4.0), (100.0, 15.0, 15.0),
+                           (191.0, -3.0, -2.0)):  # the last one faces the border wall: terrain up to the top row
+        pose = CameraPose(x=x, z=100.0, height=0.2144, yaw=10.0, pitch=pitch, roll=roll)
+        whole, _ = renderer._march(pose, (0, renderer.level_height, 0, renderer.level_width))
+        rotation = _TO_OPENCV @ body_rotation(pitch, roll) @ _TO_OPENCV.T
+        homography = renderer.level_intrinsics @ rotation @ renderer.inverse_intrinsics
+        expected = cv2.cvtColor(cv2.warpPerspective(whole, homography, (m.width, m.height),
+                                                    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                                    borderMode=cv2.BORDER_REPLICATE), cv2.COLOR_RGBA2RGB)
+        assert np.abs(renderer.render(pose).astype(int) - expected).max() <= 1  # interpolation rounding only
 
 
 def test_positive_pitch_is_nose_down_and_positive_roll_raises_the_right_side():
