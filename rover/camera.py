@@ -44,7 +44,10 @@ class CameraModel:
     cx: float = 159.5  # [px] principal point, 0-based pixel centres
     cy: float = 79.5  # [px]
     margin: int = 24  # [px] extra level-view border that pitch/roll can rotate into view
-    nominal_height: float = 0.2144  # [m] camera above flat floor; spaces the near depth samples
+    nominal_height: float = 0.2095  # [m] camera above flat floor, SimParams.camera_up - origin_below_ground:
+    # the near depth samples then fall one per image row on flat floor, as a pinhole sees it
+    near_row_offset: float = 0.0625  # [px] near samples sit this far above their row's centre (float rounding
+    # then cannot push one a row down, which would show every floor row one row's depth too far)
     far: float = 150.0  # [m] farthest terrain sample
     far_ratio: float = 1.04  # depth growth per sample beyond the per-row near samples
     jpeg_quality: int = 75
@@ -102,7 +105,7 @@ class Renderer:
         self.level_cx = m.cx + m.margin
         self.level_cy = m.cy + m.margin
         rows_below = np.arange(height - 1, math.floor(self.level_cy) + 1, -1, dtype=np.float64)
-        near = m.focal * m.nominal_height / (rows_below - self.level_cy)
+        near = m.focal * m.nominal_height / (rows_below - self.level_cy - m.near_row_offset)
         far_count = int(math.ceil(math.log(m.far / near[-1]) / math.log(m.far_ratio)))
         far = near[-1] * m.far_ratio ** np.arange(1, far_count + 1)
         self.depths = np.concatenate([near, far]).astype(np.float32)  # [m] along the camera axis

@@ -40,7 +40,12 @@ class SimParams:
     turn_in_place_rate: float = 45.0  # [deg/s] hRotateSpeed at full steer
     turn_in_place_max_speed_sq: float = 0.1  # [m^2/s^2] horizontal speed^2 below which it may start
     speed_report_threshold: float = 0.01  # [m/s] reported speed is 0 below this
-    origin_below_ground: float = 0.0247  # [m] [E] suspension fully compressed
+    # [m] [E] Where the origin rests is the uncertain part of the camera height (sim-facts §8: 0.205-0.214 m).
+    # The prefab geometry gives 0.0247 (camera 0.214 m up), but example_grid1.jpg's lines meet 0.8 px
+    # above the image centre, so a level rover rendered at 0.214 m misses them by up to 2.4 px. At
+    # 0.0296 (camera 0.2095 m up, focal kept at the asset's 70 deg) every grid line lies within 1 px
+    # (tests/test_camera.py); heights 0.208-0.2115 m all stay within the 2 px.
+    origin_below_ground: float = 0.0296
     camera_ahead: float = 0.4287  # [m] fpsPosition z
     camera_up: float = 0.2391  # [m] fpsPosition y
     wheel_ahead: float = 0.3861  # [m] front axle

@@ -22,7 +22,13 @@ GRID_LONGITUDINAL = ((-2.364, 345.7), (2.317, -22.8))
 GRID_ROWS = (140.15, 96.03)
 
 
-def grid_world(first_line: float, lateral_shift: float, camera_x: float = 2.0, camera_z: float = 5.0) -> World:
+def camera_height(params: SimParams = PARAMS) -> float:
+    """[m] RecordCam above a flat floor for a level rover."""
+    return params.camera_up - params.origin_below_ground
+
+
+def grid_world(first_line: float, lateral_shift: float, height: float, camera_x: float = 2.0,
+               camera_z: float = 5.0) -> World:
     """A flat 10 m floor with a black 1 m grid placed relative to a camera at (camera_x, camera_z), facing +x."""
     resolution, size = 0.005, 10.0
     n = int(size / resolution)
@@ -30,8 +36,9 @@ def grid_world(first_line: float, lateral_shift: float, camera_x: float = 2.0, c
     ahead = centres - camera_x - first_line  # distance past the first transverse line
     right = camera_z - centres - lateral_shift  # lateral offset (right +) from the grid's longitudinal line
     nearest = np.round(ahead)
-    transverse = np.abs(ahead - nearest) < 0.006 + 0.025 * np.clip(nearest, 0, None)  # farther lines wider:
-    # the renderer samples depth once per image row, so a far line must span a row's depth step
+    # The renderer samples depth once per image row, so a line must span a row's depth step to be seen.
+    row_step = (first_line + np.clip(nearest, 0, None)) ** 2 / (CameraModel().focal * height)  # [m]
+    transverse = np.abs(ahead - nearest) < np.maximum(0.006, 0.6 * row_step)
     longitudinal = np.abs(right - np.round(right)) < 0.01
     albedo = np.full((n, n, 3), 215, np.uint8)
     albedo[:, transverse] = 0
@@ -41,31 +48,32 @@ def grid_world(first_line: float, lateral_shift: float, camera_x: float = 2.0, c
                  start=(camera_x, camera_z), resolution=resolution, size=size)
 
 
-def fit_grid_placement(horizon: float) -> tuple[float, float]:
+def fit_grid_placement(height: float) -> tuple[float, float]:
     """Least-squares forward distance of the first transverse line and lateral offset of the left line [m].
 
     Where the grid lay under the rover is not known, so these two offsets are fitted; the line
-    spacing, slopes and convergence are the camera model's prediction.
+    spacing, slopes and convergence are the camera model's prediction (level camera, horizon at
+    the image centre).
     """
-    height = PARAMS.camera_up - PARAMS.origin_below_ground
     fh = CameraModel().focal * height
     offsets = np.linspace(-1.0, 1.0, 4001)
-    row_error = [sum((horizon + fh / (d + k) - row) ** 2 for k, row in enumerate(GRID_ROWS)) if d > 0 else np.inf
+    row_error = [sum((79.5 + fh / (d + k) - row) ** 2 for k, row in enumerate(GRID_ROWS)) if d > 0 else np.inf
                  for d in offsets]
     v = np.arange(96, 137)
-    lateral_error = [sum((((159.5 + (c + j) * (v - horizon) / height) - (a * v + b)) ** 2).sum()
+    lateral_error = [sum((((159.5 + (c + j) * (v - 79.5) / height) - (a * v + b)) ** 2).sum()
                          for j, (a, b) in enumerate(GRID_LONGITUDINAL)) for c in offsets]
     return offsets[int(np.argmin(row_error))], offsets[int(np.argmin(lateral_error))]
 
 
-def grid_deviations(pitch: float) -> list[float]:
-    """|rendered - photographed| [px] for both transverse rows and both longitudinal lines on rows 96..136."""
-    horizon = 79.5 - CameraModel().focal * np.tan(np.radians(pitch))
-    first_line, left_line = fit_grid_placement(horizon)
-    world = grid_world(first_line, left_line % 1.0)
-    body = BodyState(x=2.0 - PARAMS.camera_ahead, z=5.0, yaw=0.0, elevation=-PARAMS.origin_below_ground,
-                     terrain_pitch=pitch)
-    grey = Renderer(world).render(camera_pose(body, PARAMS)).mean(axis=2)
+def grid_deviations(params: SimParams) -> list[float]:
+    """|rendered - photographed| [px] for a level rover under ``params``: both transverse rows, and both
+    longitudinal lines on every 4th row of 104..136."""
+    height = camera_height(params)
+    first_line, left_line = fit_grid_placement(height)
+    world = grid_world(first_line, left_line % 1.0, height)
+    body = BodyState(x=2.0 - params.camera_ahead, z=5.0, yaw=0.0, elevation=-params.origin_below_ground)
+    model = replace(CameraModel(), nominal_height=height)
+    grey = Renderer(world, model).render(camera_pose(body, params)).mean(axis=2)
     column_profile = grey[:, 150:170].mean(axis=1)
     deviations = []
     for expected in GRID_ROWS:
@@ -85,12 +93,12 @@ def grid_deviations(pitch: float) -> list[float]:
     return deviations
 
 
-def test_a_level_rover_renders_the_calibration_grid_within_two_pixels():
-    level = grid_deviations(0.0)
-    assert np.mean(level) <= 2.0 and max(level) <= 2.6
-    # The photo's longitudinal lines meet 0.8 px above the image centre (sim-facts §1): a rover
-    # pitched 0.4 deg nose down. Rendered so, every line falls within a pixel.
-    assert max(grid_deviations(0.4)) <= 1.0
+def test_a_level_rover_renders_every_calibration_grid_line_within_two_pixels():
+    assert CameraModel().nominal_height == pytest.approx(camera_height())  # near samples on the pixel rows
+    assert max(grid_deviations(PARAMS)) <= 2.0
+    # The prefab geometry alone (origin 0.0247 m under the floor, camera 0.214 m up) misses: the
+    # photo's lines meet 0.8 px above the image centre, which a level pinhole at that height cannot.
+    assert max(grid_deviations(replace(PARAMS, origin_below_ground=0.0247))) > 2.0
 
 
 @pytest.mark.parametrize("rows", [1, 2, 3, 64, 160])
@@ -109,7 +117,7 @@ def test_marching_only_the_window_the_output_needs_equals_warping_the_whole_leve
     m = renderer.model
     for x, pitch, roll in ((100.0, 0.0, 0.0), (100.0, 2.5, -1.0), (100.0, -6.0, 4.0), (100.0, 15.0, 15.0),
                            (191.0, -3.0, -2.0)):  # the last one faces the border wall: terrain up to the top row
-        pose = CameraPose(x=x, z=100.0, height=0.2144, yaw=10.0, pitch=pitch, roll=roll)
+        pose = CameraPose(x=x, z=100.0, height=camera_height(), yaw=10.0, pitch=pitch, roll=roll)
         whole, _ = renderer._march(pose, (0, renderer.level_height, 0, renderer.level_width))
         rotation = _TO_OPENCV @ body_rotation(pitch, roll) @ _TO_OPENCV.T
         homography = renderer.level_intrinsics @ rotation @ renderer.inverse_intrinsics
@@ -122,7 +130,7 @@ def test_marching_only_the_window_the_output_needs_equals_warping_the_whole_leve
 def test_positive_pitch_is_nose_down_and_positive_roll_raises_the_right_side():
     world = flat_world()
     renderer = Renderer(world)
-    level = CameraPose(x=100.0, z=100.0, height=0.2144, yaw=0.0)
+    level = CameraPose(x=100.0, z=100.0, height=camera_height(), yaw=0.0)
 
     def horizon_rows(pose):
         image = renderer.render(pose).mean(axis=2)
@@ -141,7 +149,7 @@ def test_a_sample_ahead_looks_like_example_rock1(calibration_dir):
     real = cv2.cvtColor(cv2.imread(str(calibration_dir / "example_rock1.jpg")), cv2.COLOR_BGR2RGB)
     real_rock = color_thresh(real, PERCEPTION.rock_low, PERCEPTION.rock_high)
     renderer = Renderer(flat_world())
-    pose = CameraPose(x=100.0, z=100.0, height=0.2144, yaw=0.0)
+    pose = CameraPose(x=100.0, z=100.0, height=camera_height(), yaw=0.0)
     sample = np.array([[100.8 + 0.075, 100.0, 0.15]])
     image = renderer.render(pose, sample)
     rock = color_thresh(image, PERCEPTION.rock_low, PERCEPTION.rock_high)
