@@ -153,16 +153,13 @@ def footprint(params: SimParams) -> np.ndarray:
     return np.asarray(edge, np.float64)
 
 
-def _body_to_world(x: float, z: float, yaw_deg: float, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    yaw = math.radians(yaw_deg)
-    c, s = math.cos(yaw), math.sin(yaw)
-    return x + points[:, 0] * c - points[:, 1] * s, z + points[:, 0] * s + points[:, 1] * c
-
-
 def blocked_points(world: World, x: float, z: float, yaw: float, outline: np.ndarray) -> int:
-    """How many outline points of a body pose lie on blocked terrain."""
-    wx, wz = _body_to_world(x, z, yaw, outline)
-    return int(np.count_nonzero(world.is_blocked(wx, wz)))
+    """How many outline points of a body pose lie on blocked terrain (plain floats: a dozen points
+    cost less that way than numpy's per-call overhead)."""
+    heading = math.radians(yaw)
+    c, s = math.cos(heading), math.sin(heading)
+    return sum(world.blocked_at(x + ahead * c - left * s, z + ahead * s + left * c)
+               for ahead, left in outline.tolist())
 
 
 @functools.lru_cache(maxsize=8)
@@ -176,10 +173,12 @@ def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
     """Elevation, terrain pitch and roll from the heights under the four wheels."""
     if world.clearance_at(state.x, state.z) > reach(params):
         return replace(state, elevation=-params.origin_below_ground, terrain_pitch=0.0, roll=0.0)
-    wheels = np.array([[params.wheel_ahead, params.track / 2], [params.wheel_ahead, -params.track / 2],
-                       [-params.wheel_behind, params.track / 2], [-params.wheel_behind, -params.track / 2]])
-    wx, wz = _body_to_world(state.x, state.z, state.yaw, wheels)
-    fl, fr, rl, rr = world.height_at(wx, wz)
+    heading = math.radians(state.yaw)
+    c, s = math.cos(heading), math.sin(heading)
+    half = params.track / 2
+    fl, fr, rl, rr = (world.height_at_point(state.x + ahead * c - left * s, state.z + ahead * s + left * c)
+                      for ahead, left in ((params.wheel_ahead, half), (params.wheel_ahead, -half),
+                                          (-params.wheel_behind, half), (-params.wheel_behind, -half)))
     pitch = math.degrees(math.atan2((rl + rr) / 2 - (fl + fr) / 2, params.wheelbase))
     roll = math.degrees(math.atan2((fr + rr) / 2 - (fl + rl) / 2, params.track))
     return replace(state, elevation=float((fl + fr + rl + rr) / 4 - params.origin_below_ground),

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,6 +72,25 @@ class World:
         top = h[z0, x0] * (1 - tx) + h[z0, x0 + 1] * tx
         bottom = h[z0 + 1, x0] * (1 - tx) + h[z0 + 1, x0 + 1] * tx
         return top * (1 - tz) + bottom * tz
+
+    def height_at_point(self, x: float, z: float) -> float:
+        """:meth:`height_at` for one point in plain floats (the physics asks four per step; numpy's
+        per-call overhead would be most of the cost). Same arithmetic, same result."""
+        n = self.heights.shape[0]
+        fx, fz = x / self.resolution - 0.5, z / self.resolution - 0.5
+        x0, z0 = min(max(math.floor(fx), 0), n - 2), min(max(math.floor(fz), 0), n - 2)
+        tx, tz = min(max(fx - x0, 0.0), 1.0), min(max(fz - z0, 0.0), 1.0)
+        h = self.heights
+        top = h.item(z0, x0) * (1 - tx) + h.item(z0, x0 + 1) * tx
+        bottom = h.item(z0 + 1, x0) * (1 - tx) + h.item(z0 + 1, x0 + 1) * tx
+        return top * (1 - tz) + bottom * tz
+
+    def blocked_at(self, x: float, z: float) -> bool:
+        """:meth:`is_blocked` for one point in plain floats."""
+        if not (0 <= x < self.size and 0 <= z < self.size):
+            return True
+        n = self.blocked.shape[0]
+        return bool(self.blocked.item(min(int(z / self.resolution), n - 1), min(int(x / self.resolution), n - 1)))
 
     @functools.cached_property
     def relief_clearance(self) -> np.ndarray:

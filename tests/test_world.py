@@ -113,3 +113,16 @@ def pickup_pose_exists(world, x, z) -> bool:
 def test_every_spawn_point_can_be_picked_up(name, request):
     world = request.getfixturevalue(name)
     assert all(pickup_pose_exists(world, x, z) for x, z in world.spawn_points)
+
+
+def test_single_point_queries_equal_the_array_queries(unity):
+    """The physics' plain-float height and blocked lookups give exactly what the vectorised ones do."""
+    rng = np.random.default_rng(3)
+    points = np.vstack([rng.uniform(-2, 202, (4000, 2)),  # some outside the world
+                        rng.uniform(90, 110, (4000, 2)),  # floor, walls and obstacle rocks near the start
+                        [[0, 0], [199.99, 199.99], [200, 100], [-0.01, 50]]])
+    heights = unity.height_at(points[:, 0], points[:, 1])
+    blocked = unity.is_blocked(points[:, 0], points[:, 1])
+    assert 0 < blocked.mean() < 1 and np.ptp(heights) > 1
+    assert [unity.height_at_point(x, z) for x, z in points.tolist()] == heights.tolist()
+    assert [unity.blocked_at(x, z) for x, z in points.tolist()] == blocked.tolist()
