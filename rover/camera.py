@@ -130,8 +130,9 @@ class Renderer:
         self.depths_or_sky = np.append(self.depths, np.float32(np.inf))
         self._grounds: dict[tuple[float, float], float] = {}
 
-    def _texture_levels(self, world: World) -> list[tuple[int, int, float, np.ndarray]]:
-        """(first, end depth sample, cell size [m], texture) per mip level; texture = R, G, B, height code (uint16).
+    def _texture_levels(self, world: World) -> list[tuple[int, int, float, np.ndarray, float]]:
+        """(first, end depth sample, cell size [m], texture, reach [m]) per mip level; texture = R, G, B,
+        height code (uint16); reach: farthest its samples get from the camera horizontally.
 
         One 4-channel remap then fetches colour and height together. A sample reads the coarsest
         level whose cells are no wider than its column spacing (depth / focal), as a mip-mapped
@@ -153,7 +154,8 @@ class Renderer:
             samples = np.flatnonzero(wanted == level)
             if samples.size:
                 cell = world.resolution * world.heights.shape[1] / texture.shape[1]
-                levels.append((int(samples[0]), int(samples[-1]) + 1, cell, texture))
+                reach = float(self.depths[samples[-1]]) * math.hypot(1.0, self.level_cx / self.model.focal)
+                levels.append((int(samples[0]), int(samples[-1]) + 1, cell, texture, reach + cell))
         return levels
 
     def _window(self, homography: np.ndarray | None) -> tuple[int, int, int, int]:
@@ -179,23 +181,29 @@ class Renderer:
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
         fetched = np.empty((count, cols_out, 4), np.uint16)
-        for start, end, cell, texture in self.textures:
+        world_size = self.world.size
+        for start, end, cell, texture, reach in self.textures:
             g = 1.0 / cell
             depth, lateral = self.depth_grid[start:end, c0:c1], self.depth_lateral[start:end, c0:c1]
             map_x = cv2.addWeighted(depth, c * g, lateral, -s * g, pose.x * g - 0.5)
             map_z = cv2.addWeighted(depth, s * g, lateral, c * g, pose.z * g - 0.5)
+            if not (reach <= pose.x <= world_size - reach and reach <= pose.z <= world_size - reach):
+                # Samples past the edge: clamped here they read the edge texel exactly as
+                # BORDER_REPLICATE would, without its per-pixel slow path.
+                map_x = cv2.max(cv2.min(map_x, float(texture.shape[1] - 1)), 0.0)
+                map_z = cv2.max(cv2.min(map_z, float(texture.shape[0] - 1)), 0.0)
             cv2.remap(texture, map_x, map_z, cv2.INTER_LINEAR, dst=fetched[start:end],
                       borderMode=cv2.BORDER_REPLICATE)
-        # Window row where each sample's terrain top appears: cy - f * (terrain - camera height) / depth.
+        # First window row each sample's terrain top covers: ceil(cy - f * (terrain - camera height) / depth),
+        # saturated to 0..255 (every row past the window counts as below it).
         terrain = cv2.multiply(cv2.extractChannel(fetched, 3), self.code_scale[:, c0:c1], dtype=cv2.CV_32F)
         rows = cv2.addWeighted(self.row_scale[:, c0:c1], pose.height - self.height_base, terrain, -1.0,
                                self.level_cy - r0)
-        cv2.max(cv2.min(rows, float(rows_out), dst=rows), 0.0, dst=rows)
-        first_row = _running_min(np.ceil(rows, out=rows).astype(np.uint8))  # nearer terrain occludes
+        first_row = _running_min(cv2.add(np.ceil(rows, out=rows), 0.0, dtype=cv2.CV_8U))  # nearer terrain occludes
         # Pixel row r shows the nearest sample whose first row is <= r: count minus how many are.
         cells = np.multiply(first_row, cols_out, dtype=np.int32)
         cells += self.sample_columns[:, :cols_out]
-        per_row = np.bincount(cells.ravel(), minlength=(rows_out + 1) * cols_out)[:rows_out * cols_out]
+        per_row = np.bincount(cells.ravel(), minlength=rows_out * cols_out)[:rows_out * cols_out]
         reached = cv2.integral(per_row.reshape(rows_out, cols_out).astype(np.uint8))
         visible = cv2.subtract(reached[1:, 1:], reached[1:, :-1])  # samples reaching the pixel's row or above
         index = np.subtract(count, visible, dtype=np.float32)  # count, past the table's end, where none does: sky
