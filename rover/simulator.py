@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rover.camera import CameraModel, Renderer, camera_pose
+from rover.camera import CameraModel, CameraPose, Renderer, camera_pose
 from rover.dynamics import BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn, transition
 from rover.protocol import encode_telemetry
 from rover.supporting_functions import encode_jpeg_b64
@@ -129,6 +129,7 @@ class RoverSim:
         self.culture = culture
         self.frame_dt = frame_dt
         self.renderer = Renderer(world, camera)
+        self._last_view: tuple[CameraPose, bytes] | None = None
         self.np_random: np.random.Generator | None = None
         self._ready = False
 
@@ -284,20 +285,32 @@ class RoverSim:
 
     def render(self) -> np.ndarray:
         """The current camera frame, (160, 320, 3) RGB uint8."""
+        return self.renderer.render(*self._view())
+
+    def _view(self) -> tuple[CameraPose, np.ndarray]:
         visible = np.array([(s.x, s.z, s.size) for s in self.samples if s.stage == "ground"]).reshape(-1, 3)
-        return self.renderer.render(camera_pose(self.body, self.params), visible)
+        return camera_pose(self.body, self.params), visible
+
+    def _camera_jpeg(self) -> str:
+        """Base64 JPEG of the current frame (kept in ``last_frame``). A view identical to the last
+        one, as through every frame of a pickup, reuses that frame's image and encoding."""
+        pose, visible = self._view()
+        key = (pose, visible.tobytes())
+        if key != self._last_view:
+            self.last_frame = self.renderer.render(pose, visible)
+            self._last_jpeg = encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality)
+            self._last_view = key
+        return self._last_jpeg
 
     def _telemetry(self) -> dict:
         body = self.body
         speed = 0.0 if self.pickup is not None else reported_speed(body, self.params)
         remaining = self.remaining_samples()
-        self.last_frame = self.render()
         return encode_telemetry(
             steering_angle=self.applied.steer, throttle=self.applied.throttle, brake=self.applied.brake,
             speed=speed, x=body.x, y=body.z, pitch=body.pitch % 360.0, yaw=body.yaw % 360.0,
             roll=body.roll % 360.0, near_sample=self.near_sample, picking_up=self.picking_up,
-            samples=[(sample.x, sample.z) for sample in remaining],
-            image=encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality), time=self.time,
+            samples=[(sample.x, sample.z) for sample in remaining], image=self._camera_jpeg(), time=self.time,
             culture=self.culture)
 
     def info(self) -> dict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from rover.protocol import TELEMETRY_FIELDS, parse_telemetry
@@ -183,3 +184,18 @@ def test_same_seed_same_trajectory_and_different_seed_differs(world):
 def test_step_before_reset_is_refused(world):
     with pytest.raises(RuntimeError):
         RoverSim(world).step("manual", {})
+
+
+def test_a_frozen_view_reuses_its_frame_and_a_moving_one_renders_anew(sim):
+    place_sample_ahead(sim, 0.85)
+    sim.step("pickup", {})
+    first, *_ = sim.step("manual", {})
+    frame = sim.last_frame
+    second, *_ = sim.step("manual", {})  # the body is frozen by the pickup, the sample still on the ground
+    assert sim.last_frame is frame and second["image"] == first["image"]
+    assert np.array_equal(frame, sim.render())
+    while sim.pickup is not None:
+        sim.step("manual", {})
+    moved, *_ = sim.step("data", data(throttle="1"))
+    assert sim.last_frame is not frame and moved["image"] != first["image"]
+    assert np.array_equal(sim.last_frame, sim.render())
