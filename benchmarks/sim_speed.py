@@ -3,7 +3,8 @@
     python benchmarks/sim_speed.py [--mission-time 120] [--world-seed 0] [--seed 0]
 
 Prints, for the generated world: camera render time (median and 90th percentile over 500
-frames), a full RoverSim.step (physics + render + JPEG + telemetry), and two missions of
+frames of the level start pose), a full RoverSim.step (physics + render + JPEG + telemetry),
+the render again along those steps' poses (pitched and rolled: the warp included), two missions of
 ``--mission-time`` simulated seconds, controller included: in-process (no sockets) and the
 real thing (``rover drive`` in its own process over the socket). "x real time" is simulated
 seconds per wall second. The machine's other load shows in the figures; run it on a quiet machine.
@@ -54,9 +55,18 @@ def main() -> None:
     print(f"render: median {np.median(render):.2f} ms, p90 {np.percentile(render, 90):.2f} ms wall, "
           f"{render_cpu:.2f} ms CPU per frame")
     command = {"throttle": "0.5", "brake": "0", "steering_angle": "5", "inset_image1": "", "inset_image2": ""}
-    step, step_cpu = time_calls(lambda i: sim.step("data", command), 500)
-    print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step):.2f} ms wall, "
+    poses = []
+
+    def step(_):
+        sim.step("data", command)
+        poses.append(camera_pose(sim.body, sim.params))
+
+    step_times, step_cpu = time_calls(step, 500)
+    print(f"RoverSim.step (2 physics steps + render + JPEG + telemetry): median {np.median(step_times):.2f} ms wall, "
           f"{step_cpu:.2f} ms CPU")
+    driven, driven_cpu = time_calls(lambda i: sim.renderer.render(poses[i], samples), len(poses))
+    print(f"render along those steps' poses (pitch and roll: warped): median {np.median(driven):.2f} ms, "
+          f"p90 {np.percentile(driven, 90):.2f} ms wall, {driven_cpu:.2f} ms CPU per frame")
     for in_process in (True, False):
         with tempfile.TemporaryDirectory() as out:
             options = MissionOptions(seed=args.seed, world_seed=args.world_seed, max_time=args.mission_time,
@@ -74,7 +84,9 @@ def main() -> None:
               f"= {sim_time / report['wall_time_s']:.1f}x real time ({report['frames']} frames, "
               f"{1000 * report['wall_time_s'] / report['frames']:.2f} ms per exchange)")
         busiest = max(own_cpu, drive_cpu)  # two processes can overlap on two cores; one cannot
-        print(f"  CPU: simulator process {own_cpu:.1f} s, rover drive process {drive_cpu:.1f} s "
+        frames = report["frames"]
+        print(f"  CPU: simulator process {own_cpu:.1f} s ({1000 * own_cpu / frames:.2f} ms per frame), rover drive "
+              f"process {drive_cpu:.1f} s ({1000 * drive_cpu / frames:.2f} ms per frame) "
               f"-> {sim_time / busiest:.1f}x real time if the busiest process had a core to itself")
 
 

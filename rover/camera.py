@@ -119,7 +119,7 @@ class Renderer:
         self.row_scale = (m.focal / self.depth_grid).astype(np.float32)  # [px/m] image rows per metre of height
         self.textures = self._texture_levels(world)
         self.code_scale = self.row_scale * np.float32(self.height_step)  # [px] image rows per height code
-        self.sample_columns = np.ascontiguousarray(np.broadcast_to(np.arange(width, dtype=np.int32), (count, width)))
+        self.sample_columns = np.ascontiguousarray(np.broadcast_to(np.arange(width, dtype=np.intp), (count, width)))
         self.column_map = np.ascontiguousarray(np.broadcast_to(columns, (height, width)))
         t = np.clip(np.arange(height, dtype=np.float32) / self.level_cy, 0, 1)[:, None]
         sky = np.asarray(SKY_TOP, np.float32) * (1 - t) + np.asarray(SKY_HORIZON, np.float32) * t
@@ -201,7 +201,7 @@ class Renderer:
                                self.level_cy - r0)
         first_row = _running_min(cv2.add(np.ceil(rows, out=rows), 0.0, dtype=cv2.CV_8U))  # nearer terrain occludes
         # Pixel row r shows the nearest sample whose first row is <= r: count minus how many are.
-        cells = np.multiply(first_row, cols_out, dtype=np.int32)
+        cells = np.multiply(first_row, cols_out, dtype=np.intp)  # what bincount counts in: no copy
         cells += self.sample_columns[:, :cols_out]
         per_row = np.bincount(cells.ravel(), minlength=rows_out * cols_out)[:rows_out * cols_out]
         reached = cv2.integral(per_row.reshape(rows_out, cols_out).astype(np.uint8))
