@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -93,6 +94,16 @@ def _running_min(values: np.ndarray) -> np.ndarray:
     return current
 
 
+class MipLevel(NamedTuple):
+    """One level of the renderer's texture pyramid and the depth samples that read it."""
+
+    first: int  # first depth sample index
+    end: int  # one past the last
+    cell: float  # [m] texel size
+    texture: np.ndarray  # (n, n, 4) uint16: R, G, B (0..255), height code
+    reach: float  # [m] farthest its samples get from the camera horizontally
+
+
 class Renderer:
     """Renders camera frames of one world; everything independent of the pose is computed once."""
 
@@ -117,6 +128,8 @@ class Renderer:
         self.depth_grid = np.ascontiguousarray(np.broadcast_to(self.depths[:, None], (count, width)))
         self.depth_lateral = (self.depth_grid * lateral).astype(np.float32)
         self.row_scale = (m.focal / self.depth_grid).astype(np.float32)  # [px/m] image rows per metre of height
+        self.height_base = float(world.heights.min())  # [m] height code 0
+        self.height_step = max(float(world.heights.max()) - self.height_base, 1e-3) / 65535.0  # [m] per code
         self.textures = self._texture_levels(world)
         self.code_scale = self.row_scale * np.float32(self.height_step)  # [px] image rows per height code
         self.sample_columns = np.ascontiguousarray(np.broadcast_to(np.arange(width, dtype=np.intp), (count, width)))
@@ -130,17 +143,14 @@ class Renderer:
         self.depths_or_sky = np.append(self.depths, np.float32(np.inf))
         self._grounds: dict[tuple[float, float], float] = {}
 
-    def _texture_levels(self, world: World) -> list[tuple[int, int, float, np.ndarray, float]]:
-        """(first, end depth sample, cell size [m], texture, reach [m]) per mip level; texture = R, G, B,
-        height code (uint16); reach: farthest its samples get from the camera horizontally.
+    def _texture_levels(self, world: World) -> list[MipLevel]:
+        """The world's colour and height as one mip-mapped 16-bit texture.
 
         One 4-channel remap then fetches colour and height together. A sample reads the coarsest
         level whose cells are no wider than its column spacing (depth / focal), as a mip-mapped
         terrain would: far samples read a small texture that stays in cache.
         """
         heights = world.heights.astype(np.float64)
-        self.height_base = float(heights.min())
-        self.height_step = max(float(heights.max()) - self.height_base, 1e-3) / 65535.0  # [m] per code
         texture = np.empty(heights.shape + (4,), np.uint16)
         texture[..., :3] = world.albedo
         texture[..., 3] = np.rint((heights - self.height_base) / self.height_step)
@@ -155,7 +165,7 @@ class Renderer:
             if samples.size:
                 cell = world.resolution * world.heights.shape[1] / texture.shape[1]
                 reach = float(self.depths[samples[-1]]) * math.hypot(1.0, self.level_cx / self.model.focal)
-                levels.append((int(samples[0]), int(samples[-1]) + 1, cell, texture, reach + cell))
+                levels.append(MipLevel(int(samples[0]), int(samples[-1]) + 1, cell, texture, reach + cell))
         return levels
 
     def _window(self, homography: np.ndarray | None) -> tuple[int, int, int, int]:
@@ -238,7 +248,8 @@ class Renderer:
                                                 (samples[near, 2] / 2).tolist(), grounds):
             u = self.level_cx - origin[1] - f * left / ahead_m
             v = self.level_cy - origin[0] - f * (ground + 0.9 * radius - pose.height) / ahead_m
-            rx, ry = max(f * radius / ahead_m, 0.5), max(0.9 * f * radius / ahead_m, 0.5)  # example_rock1: about as tall as wide
+            # example_rock1: about as tall as wide
+            rx, ry = max(f * radius / ahead_m, 0.5), max(0.9 * f * radius / ahead_m, 0.5)
             x0, x1 = max(int(u - rx - 1), 0), min(int(u + rx + 2), cols_out)
             y0, y1 = max(int(v - ry - 1), 0), min(int(v + ry + 2), rows_out)
             if x1 <= x0 or y1 <= y0:

@@ -50,7 +50,8 @@ def text_frames(payload: bytes, fragment_bytes: int, mask_keys: bytes) -> bytes:
     """One text message as client frames on the wire: ``fragment_bytes`` fragments, each masked.
 
     The masking (payload XOR its fragment's 4-byte key) runs on all fragments at once as 32-bit
-    words; ``mask_keys`` holds 4 bytes per fragment, ``-(-len(payload) // fragment_bytes)`` or 1.
+    words. ``mask_keys``: 4 bytes per fragment, for ceil(len(payload) / fragment_bytes) fragments
+    (one for an empty payload).
     """
     count = max(1, -(-len(payload) // fragment_bytes))
     if len(mask_keys) != 4 * count:

@@ -48,7 +48,8 @@ from rover.world import World
 COMMAND_EVENTS = ("data", "manual", "pickup", "fixed_turn", "open")
 _BASE64_TEXT = re.compile(r"[A-Za-z0-9+/]*={0,2}")
 # .NET float.Parse's default style per culture: sign, grouped integer part, decimal part, exponent.
-_NUMBER = {culture: re.compile(rf"([+-]?)([0-9{re.escape(group)}]*)(?:{re.escape(decimal)}([0-9]*))?(?:[eE]([+-]?[0-9]+))?")
+_NUMBER = {culture: re.compile(rf"([+-]?)([0-9{re.escape(group)}]*)(?:{re.escape(decimal)}([0-9]*))?"
+                               r"(?:[eE]([+-]?[0-9]+))?")
            for culture, decimal, group in (("en", ".", ","), ("de", ",", "."))}
 
 
