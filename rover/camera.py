@@ -28,7 +28,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from rover.world import World
+from rover.world import FLAT_TOLERANCE, World
 
 SKY_TOP = (112, 106, 104)  # RGB at the top of the level view
 SKY_HORIZON = (138, 131, 127)  # RGB at the horizon
@@ -120,6 +120,8 @@ class Renderer:
         far_count = int(math.ceil(math.log(m.far / near[-1]) / math.log(m.far_ratio)))
         far = near[-1] * m.far_ratio ** np.arange(1, far_count + 1)
         self.depths = np.concatenate([near, far]).astype(np.float32)  # [m] along the camera axis
+        self.near_count = len(near)  # the per-row samples
+        self.lateral_reach = math.hypot(1.0, self.level_cx / m.focal)  # horizontal distance per metre of depth
         count = len(self.depths)
         if count > 255 or height > 255:
             raise ValueError(f"{count} depth samples, {height} level rows: rows and counts are kept in uint8 (<= 255)")
@@ -164,7 +166,7 @@ class Renderer:
             samples = np.flatnonzero(wanted == level)
             if samples.size:
                 cell = world.resolution * world.heights.shape[1] / texture.shape[1]
-                reach = float(self.depths[samples[-1]]) * math.hypot(1.0, self.level_cx / self.model.focal)
+                reach = float(self.depths[samples[-1]]) * self.lateral_reach
                 levels.append(MipLevel(int(samples[0]), int(samples[-1]) + 1, cell, texture, reach + cell))
         return levels
 
@@ -182,17 +184,32 @@ class Renderer:
         r1 = max(min(math.ceil(v.max()) + 2, self.level_height), r0 + 1)
         return r0, r1, c0, c1
 
-    def _march(self, pose: CameraPose, window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """The level view inside ``window``: (RGBA uint8 image, per-pixel index into ``self.depths``;
-        ``len(self.depths)`` for sky)."""
+    def _hidden_near_samples(self, pose: CameraPose, last_row: int) -> int:
+        """How many of the nearest depth samples cannot show in a window ending above level row
+        ``last_row``: where the floor around the camera is flat out to their reach, they land below it."""
+        lift = self.model.focal * (pose.height - FLAT_TOLERANCE)
+        highest_floor = self.level_cy + lift / self.depths[:self.near_count]  # level rows of the floor's top
+        hidden = int(np.count_nonzero(highest_floor >= last_row))  # the leading ones: rows rise with depth
+        if hidden == 0:
+            return 0
+        reach = float(self.depths[hidden - 1]) * self.lateral_reach + self.world.resolution * math.sqrt(2)
+        return hidden if self.world.clearance_at(pose.x, pose.z) > reach else 0
+
+    def _march(self, pose: CameraPose, window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The level view inside ``window``: (RGBA uint8 image, per-pixel index into the returned depths [m],
+        whose last entry, inf, is the sky)."""
         r0, r1, c0, c1 = window
         rows_out, cols_out = r1 - r0, c1 - c0
-        count = len(self.depths)
+        first = self._hidden_near_samples(pose, r1)
+        count = len(self.depths) - first
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
         fetched = np.empty((count, cols_out, 4), np.uint16)
         world_size = self.world.size
         for start, end, cell, texture, reach in self.textures:
+            start = max(start, first)
+            if start >= end:
+                continue
             g = 1.0 / cell
             depth, lateral = self.depth_grid[start:end, c0:c1], self.depth_lateral[start:end, c0:c1]
             map_x = cv2.addWeighted(depth, c * g, lateral, -s * g, pose.x * g - 0.5)
@@ -202,24 +219,24 @@ class Renderer:
                 # BORDER_REPLICATE would, without its per-pixel slow path.
                 map_x = cv2.max(cv2.min(map_x, float(texture.shape[1] - 1)), 0.0)
                 map_z = cv2.max(cv2.min(map_z, float(texture.shape[0] - 1)), 0.0)
-            cv2.remap(texture, map_x, map_z, cv2.INTER_LINEAR, dst=fetched[start:end],
+            cv2.remap(texture, map_x, map_z, cv2.INTER_LINEAR, dst=fetched[start - first:end - first],
                       borderMode=cv2.BORDER_REPLICATE)
         # First window row each sample's terrain top covers: ceil(cy - f * (terrain - camera height) / depth),
         # saturated to 0..255 (every row past the window counts as below it).
-        terrain = cv2.multiply(cv2.extractChannel(fetched, 3), self.code_scale[:, c0:c1], dtype=cv2.CV_32F)
-        rows = cv2.addWeighted(self.row_scale[:, c0:c1], pose.height - self.height_base, terrain, -1.0,
+        terrain = cv2.multiply(cv2.extractChannel(fetched, 3), self.code_scale[first:, c0:c1], dtype=cv2.CV_32F)
+        rows = cv2.addWeighted(self.row_scale[first:, c0:c1], pose.height - self.height_base, terrain, -1.0,
                                self.level_cy - r0)
         first_row = _running_min(cv2.add(np.ceil(rows, out=rows), 0.0, dtype=cv2.CV_8U))  # nearer terrain occludes
         # Pixel row r shows the nearest sample whose first row is <= r: count minus how many are.
         cells = np.multiply(first_row, cols_out, dtype=np.intp)  # what bincount counts in: no copy
-        cells += self.sample_columns[:, :cols_out]
+        cells += self.sample_columns[first:, :cols_out]
         per_row = np.bincount(cells.ravel(), minlength=rows_out * cols_out)[:rows_out * cols_out]
         reached = cv2.integral(per_row.reshape(rows_out, cols_out).astype(np.uint8))
         visible = cv2.subtract(reached[1:, 1:], reached[1:, :-1])  # samples reaching the pixel's row or above
         index = np.subtract(count, visible, dtype=np.float32)  # count, past the table's end, where none does: sky
         image = cv2.remap(fetched.astype(np.uint8), self.column_map[:rows_out, :cols_out], index, cv2.INTER_NEAREST)
         cv2.copyTo(self.sky[r0:r1, c0:c1], (visible == 0).view(np.uint8), image)
-        return image, index
+        return image, index, self.depths_or_sky[first:]
 
     def _ground(self, x: float, z: float) -> float:
         """Terrain height [m] under a sample, remembered: samples stay put for hundreds of frames."""
@@ -230,10 +247,10 @@ class Renderer:
             self._grounds[key] = float(self.world.height_at(x, z))
         return self._grounds[key]
 
-    def _draw_samples(self, image: np.ndarray, index: np.ndarray, pose: CameraPose, samples: np.ndarray,
-                      origin: tuple[int, int]) -> None:
+    def _draw_samples(self, image: np.ndarray, index: np.ndarray, depths: np.ndarray, pose: CameraPose,
+                      samples: np.ndarray, origin: tuple[int, int]) -> None:
         """Depth-tested yellow ellipses for samples (rows x, z, size [m]) on :meth:`_march`'s level view
-        ``image`` and ``index``; ``origin`` is the image's (row, col) in the whole level view."""
+        ``image``, ``index`` and ``depths``; ``origin`` is the image's (row, col) in the whole level view."""
         yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
         dx, dz = samples[:, 0] - pose.x, samples[:, 1] - pose.z
@@ -257,7 +274,7 @@ class Renderer:
             down = (np.arange(y0, y1) - v) / ry  # [radii] below the centre
             across = (np.arange(x0, x1) - u) / rx
             inside = down[:, None] ** 2 + across[None, :] ** 2 <= 1.0
-            inside &= self.depths_or_sky[index[y0:y1, x0:x1].astype(np.intp)] > ahead_m - radius
+            inside &= depths[index[y0:y1, x0:x1].astype(np.intp)] > ahead_m - radius
             shade = np.clip(1.05 - 0.35 * down, 0.6, 1.1)[:, None]  # lit from above
             lit = np.clip(np.asarray(SAMPLE_COLOUR, np.float32) * shade, 0, 255).astype(np.uint8)
             patch = image[y0:y1, x0:x1, :3]
@@ -271,9 +288,9 @@ class Renderer:
             rotation = _TO_OPENCV @ body_rotation(pose.pitch, pose.roll) @ _TO_OPENCV.T
             homography = self.level_intrinsics @ rotation @ self.inverse_intrinsics
         window = self._window(homography)
-        image, index = self._march(pose, window)
+        image, index, depths = self._march(pose, window)
         if samples is not None and len(samples):
-            self._draw_samples(image, index, pose, samples, (window[0], window[2]))
+            self._draw_samples(image, index, depths, pose, samples, (window[0], window[2]))
         if homography is not None:
             shift = np.array([[1.0, 0, -window[2]], [0, 1.0, -window[0]], [0, 0, 1]])
             image = cv2.warpPerspective(image, shift @ homography, (m.width, m.height),

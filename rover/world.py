@@ -24,6 +24,7 @@ UNITY_START = (99.67, 85.589)  # [m] the rover prefab's position in proto3.unity
 FLOOR_COLOUR = (244, 222, 206)  # RGB, the dataset's median floor pixel in the bottom 40 rows (245, 223, 208)
 WALL_COLOUR = (62, 42, 34)  # RGB, lit canyon wall (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
 BOULDER_COLOUR = (40, 36, 35)  # RGB, the dark obstacle rocks
+FLAT_TOLERANCE = 1e-3  # [m] terrain up to this high counts as flat floor in relief_clearance
 
 
 @dataclass(frozen=True)
@@ -94,12 +95,12 @@ class World:
 
     @functools.cached_property
     def relief_clearance(self) -> np.ndarray:
-        """(n, n) float32 [m]: distance from each cell to the nearest raised (> 1 mm) or blocked cell.
+        """(n, n) float32 [m]: distance from each cell to the nearest raised (> FLAT_TOLERANCE) or blocked cell.
 
         Where it exceeds the rover's reach, the ground under it is flat and nothing can touch it,
         which lets the physics skip its terrain and contact queries on open floor.
         """
-        flat = ((self.heights <= 1e-3) & ~self.blocked).astype(np.uint8)
+        flat = ((self.heights <= FLAT_TOLERANCE) & ~self.blocked).astype(np.uint8)
         return cv2.distanceTransform(flat, cv2.DIST_L2, 5) * np.float32(self.resolution)
 
     def clearance_at(self, x: float, z: float) -> float:

@@ -107,18 +107,23 @@ def test_running_min_by_doubling_equals_numpys_accumulate(rows):
     assert np.array_equal(_running_min(values.copy()), np.minimum.accumulate(values, axis=0))
 
 
-def test_marching_only_the_window_the_output_needs_equals_warping_the_whole_level_view():
+def test_marching_only_what_the_output_can_show_equals_warping_the_whole_level_view():
+    """The window crop, and the nearest samples skipped over flat floor, change nothing."""
     flat = flat_world()
     heights = flat.heights.copy()
-    heights[1030:1090, 1050:1110] = (np.hypot(*np.mgrid[-30:30, -30:30]) < 25) * 1.2  # 3-5 m ahead, to the left
+    heights[1030:1090, 1050:1110] = (np.hypot(*np.mgrid[-30:30, -30:30]) < 25) * 1.2  # a boulder at x 105-111
+    heights[1000:1100, 1300:1400] = np.linspace(0.0, 3.0, 100)[None, :]  # a 17 deg ramp up from x = 130
     speckled = np.random.default_rng(0).integers(40, 250, flat.albedo.shape, dtype=np.uint8)  # no two columns alike
     world = replace(flat, heights=heights, albedo=speckled)
     renderer = Renderer(world)
     m = renderer.model
-    for x, pitch, roll in ((100.0, 0.0, 0.0), (100.0, 2.5, -1.0), (100.0, -6.0, 4.0), (100.0, 15.0, 15.0),
-                           (191.0, -3.0, -2.0)):  # the last one faces the border wall: terrain up to the top row
-        pose = CameraPose(x=x, z=100.0, height=camera_height(), yaw=10.0, pitch=pitch, roll=roll)
-        whole, _ = renderer._march(pose, (0, renderer.level_height, 0, renderer.level_width))
+    for x, z, pitch, roll in ((100.0, 100.0, 0.0, 0.0), (100.0, 100.0, 2.5, -1.0), (100.0, 100.0, -6.0, 4.0),
+                              (100.0, 100.0, 15.0, 15.0),
+                              (191.0, 100.0, -3.0, -2.0),  # facing the border wall: terrain up to the top row
+                              (104.4, 105.0, 0.0, 0.0),  # 0.5 m from the boulder: nothing skipped
+                              (129.9, 105.0, 0.0, 0.0)):  # the ramp starts right ahead: it rises into view
+        pose = CameraPose(x=x, z=z, height=camera_height(), yaw=10.0, pitch=pitch, roll=roll)
+        whole, _, _ = renderer._march(pose, (0, renderer.level_height, 0, renderer.level_width))
         rotation = _TO_OPENCV @ body_rotation(pitch, roll) @ _TO_OPENCV.T
         homography = renderer.level_intrinsics @ rotation @ renderer.inverse_intrinsics
         expected = cv2.cvtColor(cv2.warpPerspective(whole, homography, (m.width, m.height),
