@@ -119,7 +119,7 @@ class Renderer:
         near = m.focal * m.nominal_height / (rows_below - self.level_cy - m.near_row_offset)
         far_count = int(math.ceil(math.log(m.far / near[-1]) / math.log(m.far_ratio)))
         far = near[-1] * m.far_ratio ** np.arange(1, far_count + 1)
-        self.depths = np.concatenate([near, far]).astype(np.float32)  # [m] along the camera axis
+        self.depths = np.concatenate([near, far]).astype(np.float32)  # [m] along the camera axis, ascending
         self.near_count = len(near)  # the per-row samples
         self.lateral_reach = math.hypot(1.0, self.level_cx / m.focal)  # horizontal distance per metre of depth
         count = len(self.depths)
@@ -261,6 +261,7 @@ class Renderer:
         f = self.model.focal
         grounds = [self._ground(x, z) for x, z in samples[near, :2].tolist()]
         rows_out, cols_out = image.shape[:2]
+        lit_colour = np.asarray(SAMPLE_COLOUR, np.float32)
         for ahead_m, left, radius, ground in zip(ahead[near].tolist(), (-dx * s + dz * c)[near].tolist(),
                                                 (samples[near, 2] / 2).tolist(), grounds):
             u = self.level_cx - origin[1] - f * left / ahead_m
@@ -273,12 +274,11 @@ class Renderer:
                 continue
             down = (np.arange(y0, y1) - v) / ry  # [radii] below the centre
             across = (np.arange(x0, x1) - u) / rx
-            inside = down[:, None] ** 2 + across[None, :] ** 2 <= 1.0
-            inside &= depths[index[y0:y1, x0:x1].astype(np.intp)] > ahead_m - radius
-            shade = np.clip(1.05 - 0.35 * down, 0.6, 1.1)[:, None]  # lit from above
-            lit = np.clip(np.asarray(SAMPLE_COLOUR, np.float32) * shade, 0, 255).astype(np.uint8)
-            patch = image[y0:y1, x0:x1, :3]
-            patch[inside] = np.broadcast_to(lit[:, None, :], patch.shape)[inside]
+            inside = np.add.outer(down * down, across * across) <= 1.0
+            # Depths ascend with the index, so "scene farther than the rock's front" is an index bound.
+            inside &= index[y0:y1, x0:x1] >= np.searchsorted(depths, ahead_m - radius, side="right")
+            lit = (lit_colour * np.clip(1.05 - 0.35 * down, 0.6, 1.1)[:, None]).astype(np.uint8)  # lit from above
+            np.copyto(image[y0:y1, x0:x1, :3], lit[:, None, :], where=inside[..., None])
 
     def render(self, pose: CameraPose, samples: np.ndarray | None = None) -> np.ndarray:
         """The (160, 320, 3) RGB uint8 frame for a camera pose; ``samples`` rows are (x, z, size)."""
