@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rover.camera import CameraModel, Renderer, camera_pose
+from rover.camera import CameraModel, CameraPose, Renderer, camera_pose
 from rover.dynamics import BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn, transition
 from rover.protocol import encode_telemetry
 from rover.supporting_functions import encode_jpeg_b64
@@ -47,6 +47,10 @@ from rover.world import World
 
 COMMAND_EVENTS = ("data", "manual", "pickup", "fixed_turn", "open")
 _BASE64_TEXT = re.compile(r"[A-Za-z0-9+/]*={0,2}")
+# .NET float.Parse's default style per culture: sign, grouped integer part, decimal part, exponent.
+_NUMBER = {culture: re.compile(rf"([+-]?)([0-9{re.escape(group)}]*)(?:{re.escape(decimal)}([0-9]*))?"
+                               r"(?:[eE]([+-]?[0-9]+))?")
+           for culture, decimal, group in (("en", ".", ","), ("de", ",", "."))}
 
 
 class CommandDropped(ValueError):
@@ -62,10 +66,8 @@ def parse_dotnet_float(value: object, culture: str) -> float:
     """
     if not isinstance(value, str):
         raise CommandDropped(f"expected a string value, got {type(value).__name__}")
-    decimal, group = (",", ".") if culture == "de" else (".", ",")
-    text = value.strip()
-    match = re.fullmatch(r"([+-]?)([0-9" + re.escape(group) + r"]*)(?:" + re.escape(decimal)
-                         + r"([0-9]*))?(?:[eE]([+-]?[0-9]+))?", text)
+    group = "." if culture == "de" else ","
+    match = _NUMBER[culture].fullmatch(value.strip())
     if not match or not any(ch.isdigit() for ch in (match.group(2) or "") + (match.group(3) or "")):
         raise CommandDropped(f"cannot parse {value[:30]!r} as a number in culture {culture!r}")
     sign, whole, fraction, exponent = match.groups()
@@ -80,6 +82,12 @@ def parse_dotnet_float(value: object, culture: str) -> float:
 def _check_base64(value: object, name: str) -> None:
     if not isinstance(value, str):
         raise CommandDropped(f"{name}: expected a base64 string, got {type(value).__name__}")
+    if len(value) % 4 == 0 and not value.endswith("==="):
+        try:  # canonical base64, as controllers send it: one C pass instead of two regex scans
+            binascii.a2b_base64(value, strict_mode=True)
+            return
+        except ValueError:
+            pass  # whitespace or worse: the full .NET rules below decide
     compact = "".join(value.split())
     if len(compact) % 4 or not _BASE64_TEXT.fullmatch(compact):
         raise CommandDropped(f"{name}: invalid base64")
@@ -122,6 +130,7 @@ class RoverSim:
         self.culture = culture
         self.frame_dt = frame_dt
         self.renderer = Renderer(world, camera)
+        self._last_view: tuple[CameraPose, bytes] | None = None
         self.np_random: np.random.Generator | None = None
         self._ready = False
 
@@ -277,20 +286,32 @@ class RoverSim:
 
     def render(self) -> np.ndarray:
         """The current camera frame, (160, 320, 3) RGB uint8."""
+        return self.renderer.render(*self._view())
+
+    def _view(self) -> tuple[CameraPose, np.ndarray]:
         visible = np.array([(s.x, s.z, s.size) for s in self.samples if s.stage == "ground"]).reshape(-1, 3)
-        return self.renderer.render(camera_pose(self.body, self.params), visible)
+        return camera_pose(self.body, self.params), visible
+
+    def _camera_jpeg(self) -> str:
+        """Base64 JPEG of the current frame (kept in ``last_frame``). A view identical to the last
+        one, as through every frame of a pickup, reuses that frame's image and encoding."""
+        pose, visible = self._view()
+        key = (pose, visible.tobytes())
+        if key != self._last_view:
+            self.last_frame = self.renderer.render(pose, visible)
+            self._last_jpeg = encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality)
+            self._last_view = key
+        return self._last_jpeg
 
     def _telemetry(self) -> dict:
         body = self.body
         speed = 0.0 if self.pickup is not None else reported_speed(body, self.params)
         remaining = self.remaining_samples()
-        self.last_frame = self.render()
         return encode_telemetry(
             steering_angle=self.applied.steer, throttle=self.applied.throttle, brake=self.applied.brake,
             speed=speed, x=body.x, y=body.z, pitch=body.pitch % 360.0, yaw=body.yaw % 360.0,
             roll=body.roll % 360.0, near_sample=self.near_sample, picking_up=self.picking_up,
-            samples=[(sample.x, sample.z) for sample in remaining],
-            image=encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality), time=self.time,
+            samples=[(sample.x, sample.z) for sample in remaining], image=self._camera_jpeg(), time=self.time,
             culture=self.culture)
 
     def info(self) -> dict:

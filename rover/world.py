@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,7 @@ UNITY_START = (99.67, 85.589)  # [m] the rover prefab's position in proto3.unity
 FLOOR_COLOUR = (244, 222, 206)  # RGB, the dataset's median floor pixel in the bottom 40 rows (245, 223, 208)
 WALL_COLOUR = (62, 42, 34)  # RGB, lit canyon wall (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
 BOULDER_COLOUR = (40, 36, 35)  # RGB, the dark obstacle rocks
+FLAT_TOLERANCE = 1e-3  # [m] terrain up to this high counts as flat floor in relief_clearance
 
 
 @dataclass(frozen=True)
@@ -72,14 +74,33 @@ class World:
         bottom = h[z0 + 1, x0] * (1 - tx) + h[z0 + 1, x0 + 1] * tx
         return top * (1 - tz) + bottom * tz
 
+    def height_at_point(self, x: float, z: float) -> float:
+        """:meth:`height_at` for one point in plain floats (the physics asks four per step; numpy's
+        per-call overhead would be most of the cost). Same arithmetic, same result."""
+        n = self.heights.shape[0]
+        fx, fz = x / self.resolution - 0.5, z / self.resolution - 0.5
+        x0, z0 = min(max(math.floor(fx), 0), n - 2), min(max(math.floor(fz), 0), n - 2)
+        tx, tz = min(max(fx - x0, 0.0), 1.0), min(max(fz - z0, 0.0), 1.0)
+        h = self.heights
+        top = h.item(z0, x0) * (1 - tx) + h.item(z0, x0 + 1) * tx
+        bottom = h.item(z0 + 1, x0) * (1 - tx) + h.item(z0 + 1, x0 + 1) * tx
+        return top * (1 - tz) + bottom * tz
+
+    def blocked_at(self, x: float, z: float) -> bool:
+        """:meth:`is_blocked` for one point in plain floats."""
+        if not (0 <= x < self.size and 0 <= z < self.size):
+            return True
+        n = self.blocked.shape[0]
+        return bool(self.blocked.item(min(int(z / self.resolution), n - 1), min(int(x / self.resolution), n - 1)))
+
     @functools.cached_property
     def relief_clearance(self) -> np.ndarray:
-        """(n, n) float32 [m]: distance from each cell to the nearest raised (> 1 mm) or blocked cell.
+        """(n, n) float32 [m]: distance from each cell to the nearest raised (> FLAT_TOLERANCE) or blocked cell.
 
         Where it exceeds the rover's reach, the ground under it is flat and nothing can touch it,
         which lets the physics skip its terrain and contact queries on open floor.
         """
-        flat = ((self.heights <= 1e-3) & ~self.blocked).astype(np.uint8)
+        flat = ((self.heights <= FLAT_TOLERANCE) & ~self.blocked).astype(np.uint8)
         return cv2.distanceTransform(flat, cv2.DIST_L2, 5) * np.float32(self.resolution)
 
     def clearance_at(self, x: float, z: float) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from rover.protocol import TELEMETRY_FIELDS, parse_telemetry
@@ -78,6 +79,16 @@ def test_commands_the_simulator_throws_on_are_dropped_and_counted(sim, payload):
     telemetry, _, _, _, info = sim.step("data", payload)
     assert telemetry is None and info["dropped_commands"] == 1
     assert sim.applied.throttle == 0.0
+
+
+@pytest.mark.parametrize("inset, accepted", [
+    ("QUJD", True), ("QUI=", True), ("QQ==", True),
+    ("QU JD", True), ("QUJD\n", True),  # Convert.FromBase64String skips whitespace
+    ("QUJD====", False), ("QUJD=", False), ("QU=D", False), ("QUJ", False), ("QUJ*", False), ("QUJDé", False),
+])
+def test_inset_images_are_checked_by_the_dotnet_base64_rules(sim, inset, accepted):
+    telemetry, _, _, _, info = sim.step("data", data(inset_image1=inset))
+    assert (telemetry is not None) == accepted and info["dropped_commands"] == (0 if accepted else 1)
 
 
 def test_float_parse_follows_the_culture():
@@ -173,3 +184,18 @@ def test_same_seed_same_trajectory_and_different_seed_differs(world):
 def test_step_before_reset_is_refused(world):
     with pytest.raises(RuntimeError):
         RoverSim(world).step("manual", {})
+
+
+def test_a_frozen_view_reuses_its_frame_and_a_moving_one_renders_anew(sim):
+    place_sample_ahead(sim, 0.85)
+    sim.step("pickup", {})
+    first, *_ = sim.step("manual", {})
+    frame = sim.last_frame
+    second, *_ = sim.step("manual", {})  # the body is frozen by the pickup, the sample still on the ground
+    assert sim.last_frame is frame and second["image"] == first["image"]
+    assert np.array_equal(frame, sim.render())
+    while sim.pickup is not None:
+        sim.step("manual", {})
+    moved, *_ = sim.step("data", data(throttle="1"))
+    assert sim.last_frame is not frame and moved["image"] != first["image"]
+    assert np.array_equal(sim.last_frame, sim.render())
