@@ -2,7 +2,8 @@
 
 The shipped thresholds and camera model must classify the stand-in's frames as they do the
 real ones. This renders every pose of ``test_dataset`` with ``rover.camera.Renderer`` in the
-Unity world and replays them like ``rover replay``, next to the real frames' score.
+Unity world, from the simulator's own camera mount (``SimParams``), and replays them like
+``rover replay``, next to the real frames' score.
 
     python benchmarks/perception_sim.py [--data ../shared/udacity] [--unity ../shared/unity]
 """
@@ -18,6 +19,7 @@ import numpy as np
 
 from rover.camera import CameraPose, Renderer, body_rotation
 from rover.config import Config
+from rover.dynamics import SimParams
 from rover.perception import Perceiver, Pose, WorldMap, signed_angle
 from rover.recording import read_recording
 from rover.replay import read_frame
@@ -27,13 +29,14 @@ from rover.world import unity_world
 REPO = Path(__file__).resolve().parent.parent
 
 
-def camera_at(frame, config) -> CameraPose:
-    """RecordCam's pose for a recorded rover pose (sim-facts §1: mount rotated with the body)."""
+def camera_at(frame, params: SimParams) -> CameraPose:
+    """RecordCam's pose, as the simulator places it, for a recorded rover pose on the floor
+    (sim-facts §1: mount rotated with the body)."""
     pitch, roll = signed_angle(frame.pitch), signed_angle(frame.roll)
-    offset = body_rotation(pitch, roll) @ np.array([config.camera_forward, 0.0, config.camera_mount_height])
+    offset = body_rotation(pitch, roll) @ np.array([params.camera_ahead, 0.0, params.camera_up])
     c, s = math.cos(math.radians(frame.yaw)), math.sin(math.radians(frame.yaw))
     return CameraPose(x=frame.x + offset[0] * c - offset[1] * s, z=frame.y + offset[0] * s + offset[1] * c,
-                      height=offset[2] - config.origin_below_ground, yaw=frame.yaw, pitch=pitch, roll=roll)
+                      height=offset[2] - params.origin_below_ground, yaw=frame.yaw, pitch=pitch, roll=roll)
 
 
 def main() -> int:
@@ -49,7 +52,7 @@ def main() -> int:
     truth = cv2.imread(str(truth_path), cv2.IMREAD_GRAYSCALE)
     frames = read_recording(data / "test_dataset").frames
     for name, frame_image in (("real frames", lambda f: read_frame(f.image_path)),
-                              ("simulated frames", lambda f: renderer.render(camera_at(f, config.perception)))):
+                              ("simulated frames", lambda f: renderer.render(camera_at(f, SimParams())))):
         perceiver = Perceiver(config.perception, config.mapping)
         worldmap = WorldMap(config.mapping.world_size, config.mapping)
         terrain_share = []
