@@ -77,6 +77,7 @@ class PerceptionConfig:
     map_stride: int = 2  # [px] map every n-th top-down row and column (2: a 0.2 m lattice, as good as 1, 4x cheaper)
     rock_min_pixels: int = 3  # [px] smallest yellow blob counted as a rock
     rock_range: float = 10.0  # [m] rocks farther than this are ignored
+    rock_size: float = 0.17  # [m] a sample's width (sim-facts §3: 0.14-0.20), to range one lying off the floor
 
     def __post_init__(self):
         _check_range("perception.terrain", self.terrain_low, self.terrain_high)
@@ -95,6 +96,7 @@ class PerceptionConfig:
         _require(self.map_stride >= 1, "perception.map_stride must be at least 1")
         _require(self.rock_min_pixels >= 1, "perception.rock_min_pixels must be at least 1")
         _require(self.rock_range > 0, "perception.rock_range must be positive")
+        _require(self.rock_size > 0, "perception.rock_size must be positive")
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,7 @@ class DecisionConfig:
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
     explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
+    revisit_distance: float = 15.0  # [m] nearest old ground worth revisiting when samples are missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.vote_range) below which a cell is unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
@@ -200,7 +203,8 @@ class DecisionConfig:
                     "blocked_time", "blocked_distance", "stop_turn_timeout", "turn_stall_time", "reverse_throttle",
                     "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
                     "rock_lost_time", "rock_merge_radius", "pickup_retry", "pickup_backout", "stagnation_time",
-                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_age", "lookahead",
+                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_distance", "revisit_age",
+                    "lookahead",
                     "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
                     "goal_blocked_limit", "impassable_ahead",
                     "return_by", "return_speed", "return_detour", "give_up_by")

@@ -70,6 +70,7 @@ class NavigationMemory:
     visited: np.ndarray | None = None  # bool [y, x] cells the rover has driven over
     impassable: np.ndarray | None = None  # bool [y, x] cells the rover was stopped dead in front of
     first_visit: np.ndarray | None = None  # [s] float32 [y, x] when each cell was first driven over
+    last_visit: np.ndarray | None = None  # [s] float32 [y, x] when each cell was last driven over
     old_ground_since: float | None = None  # [s] since when the rover drives over ground it crossed long ago
     known_cells: int = 0  # cells with navigable evidence
     gain_anchor: int = 0  # known_cells at the last burst of new ground
@@ -96,6 +97,7 @@ class NavigationMemory:
     planned_at: float = -math.inf  # [s]
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
+    revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier
 
     def enter(self, mode: Mode, now: float, phase: str = "") -> None:
         self.mode, self.mode_since = mode, now
@@ -274,6 +276,7 @@ def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
         memory.visited = np.zeros((size, size), bool)
         memory.impassable = np.zeros((size, size), bool)
         memory.first_visit = np.full((size, size), np.inf, np.float32)
+        memory.last_visit = np.full((size, size), -np.inf, np.float32)
         memory.last_gain_time = s.now
     x, y = int(s.telemetry.x), int(s.telemetry.y)
     if 0 <= x < size and 0 <= y < size:
@@ -284,6 +287,7 @@ def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
         block = (slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2))
         memory.visited[block] = True
         np.minimum(memory.first_visit[block], np.float32(s.now), out=memory.first_visit[block])
+        memory.last_visit[block] = s.now
     memory.known_cells = cv2.countNonZero(s.worldmap.evidence[..., 2])  # far walls are not new ground
     if memory.known_cells >= memory.gain_anchor + s.config.min_new_cells:
         memory.gain_anchor = memory.known_cells
@@ -650,7 +654,8 @@ def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.nda
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
-    """Plan to the nearest reachable frontier; with none left and no samples, plan home."""
+    """Plan to the nearest reachable frontier; with none left, search closer, then revisit old
+    ground while samples are missing, or plan home when none are."""
     cfg = s.config
     navigable, known, cost = _planning_grids(memory, s)
     frontier = _exploration_goals(memory, s, navigable, known, cost, cfg.frontier_min_cells)
@@ -663,12 +668,37 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     if s.samples_left > 0 and not memory.fine_search:
         memory.fine_search = True  # samples hide in pockets the sweep only glanced into: look closer
         return _seek_frontier(memory, s)
+    if s.samples_left > 0 and _plan_revisit(memory, s, navigable, cost):
+        return _travel(memory, s)
     if s.samples_left == 0 and _plan_home(memory, s):
         return _travel(memory, s)
     memory.next_frontier_search = s.now + cfg.frontier_retry
     memory.last_gain_time = s.now
     memory.old_ground_since = None
     return None
+
+
+def _plan_revisit(memory: NavigationMemory, s: Situation, navigable: np.ndarray, cost: np.ndarray) -> bool:
+    """Everything is explored and a sample is still missing: drive to the ground driven over least
+    recently, at least revisit_distance away. The camera sees little to the side, so a sample
+    passed close by on the first sweep shows up when the rover comes at it from elsewhere."""
+    cfg = s.config
+    far = ~planning.disk_mask(cost.shape, [s.position], cfg.revisit_distance)
+    done = planning.disk_mask(cost.shape, memory.finished_goals, cfg.explored_radius)
+    candidates = navigable & memory.visited & far & ~done & np.isfinite(cost)
+    if not candidates.any():
+        return False
+    ages = np.where(candidates, memory.last_visit, np.inf)
+    y, x = np.unravel_index(int(np.argmin(ages)), ages.shape)
+    goals = np.zeros_like(candidates)
+    goals[y, x] = True
+    cells = planning.shortest_path(cost, _rover_cell(s), goals, target=(int(x), int(y)))
+    if cells is None:
+        memory.finished_goals.append((x + 0.5, y + 0.5))
+        return False
+    _set_path(memory, s, Mode.GOTO, cells)
+    memory.revisiting = True
+    return True
 
 
 def _plan_home(memory: NavigationMemory, s: Situation) -> bool:
@@ -695,6 +725,7 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
     memory.goal = cells[-1]
     memory.goal_since = s.now
     memory.goal_blocks = 0
+    memory.revisiting = False
     memory.planned_at = s.now
     memory.progress_xy = None
 
@@ -703,7 +734,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     """Re-plan to the same goal on the grown map; False when it became unreachable or (goto) explored."""
     navigable, known, cost = _planning_grids(memory, s)
     goal = memory.goal
-    if memory.mode is Mode.GOTO:
+    if memory.mode is Mode.GOTO and not memory.revisiting:
         frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
         near = planning.disk_mask(frontier.shape, [(goal[0] + 0.5, goal[1] + 0.5)], 1.5)
         if not (frontier & near).any():

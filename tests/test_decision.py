@@ -506,15 +506,22 @@ def test_with_samples_missing_the_swept_map_is_searched_closer_instead_of_going_
     assert abs(goal[1] + 0.5 - 100.0) > CONFIG.search_radius  # toward a side of the corridor
 
 
-def test_no_home_while_samples_remain_even_when_nothing_is_left_to_search():
+def test_with_samples_missing_and_nothing_left_to_search_the_rover_revisits_the_stalest_ground_not_home():
     rig = Rig()
     navigable = np.zeros((200, 200), bool)
     navigable[98:103, 90:131] = True  # 5 m wide: the track along y = 100 covers it at any radius
     _paint(rig.state, navigable)
     _drove(rig, range(90, 131))
+    memory = rig.state.navigation
+    memory.last_visit[98:103, 90:131] = np.linspace(0.0, 40.0, 41, dtype=np.float32)  # west end driven longest ago
+    modes = []
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
         rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
-        assert rig.mode is Mode.FORWARD
+        modes.append(rig.mode)
+    assert Mode.HOME not in modes and rig.mode is Mode.GOTO and memory.revisiting
+    assert memory.goal[0] <= 91 and 98 <= memory.goal[1] <= 102  # the stalest cell, over revisit_distance away
+    x, y = memory.path[-1]
+    assert math.hypot(x - 120.0, y - 100.0) >= CONFIG.revisit_distance
 
 
 @pytest.mark.parametrize("samples_left, home_at", [(0, 40.0 / 3.0), (2, 30.0)])
