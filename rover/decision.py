@@ -587,17 +587,18 @@ def _arrive(memory: NavigationMemory, s: Situation) -> Command:
     if memory.mode is Mode.HOME:
         memory.enter(Mode.DONE, s.now)
         return _done(memory, s)
-    memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
-    memory.enter(Mode.FORWARD, s.now)
-    memory.last_gain_time = s.now
-    memory.old_ground_since = None
-    return _forward(memory, s)
+    return _finish_goal(memory, s)
 
 
 def _give_up_goal(memory: NavigationMemory, s: Situation) -> Command:
     if memory.mode is Mode.HOME:
         memory.planned_at = s.now  # keep trying home; crawl meanwhile would lose it
         return _forward_step(s)
+    return _finish_goal(memory, s)
+
+
+def _finish_goal(memory: NavigationMemory, s: Situation) -> Command:
+    """A goto goal reached or given up: never again a goal, and crawling starts afresh from here."""
     memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
     memory.enter(Mode.FORWARD, s.now)
     memory.last_gain_time = s.now
@@ -704,18 +705,21 @@ def _plan_revisit(memory: NavigationMemory, s: Situation, navigable: np.ndarray,
 def _plan_home(memory: NavigationMemory, s: Situation) -> bool:
     """Plan the way home; if remembered blocks cut it off, forget them (home matters more)."""
     home = (int(s.start[0]), int(s.start[1]))
-    for attempt in range(2):
-        _, _, cost = _planning_grids(memory, s)
-        goals = planning.disk_mask(cost.shape, [s.start], 1.0) & np.isfinite(cost)
-        cells = planning.shortest_path(cost, _rover_cell(s), goals, target=home)
-        if cells is not None or not memory.impassable.any():
-            break
+    cells = _path_home(memory, s, home)
+    if cells is None and memory.impassable.any():
         memory.impassable[...] = False
+        cells = _path_home(memory, s, home)
     if cells is None:
         return False
     _set_path(memory, s, Mode.HOME, cells)
     memory.goal = home
     return True
+
+
+def _path_home(memory: NavigationMemory, s: Situation, home: tuple[int, int]) -> list[tuple[int, int]] | None:
+    _, _, cost = _planning_grids(memory, s)
+    goals = planning.disk_mask(cost.shape, [s.start], 1.0) & np.isfinite(cost)
+    return planning.shortest_path(cost, _rover_cell(s), goals, target=home)
 
 
 def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tuple[int, int]]) -> None:
