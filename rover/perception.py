@@ -19,6 +19,7 @@ world cells are 1 m, row = world y (telemetry y, Unity z), col = world x.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -280,12 +281,12 @@ class Perceiver:
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
         nav = self._polar[flat == NAVIGABLE]
+        obstacle = functools.cache(lambda: self._polar[flat == OBSTACLE])  # gathered once, if read at all
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
             nav_dists=nav.real.copy(), nav_angles=nav.imag.copy(),
-            obs_dists=lambda: self._polar[flat == OBSTACLE].real.copy(),
-            obs_angles=lambda: self._polar[flat == OBSTACLE].imag.copy(),
+            obs_dists=lambda: obstacle().real.copy(), obs_angles=lambda: obstacle().imag.copy(),
             labels=labels,
         )
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
