@@ -107,15 +107,15 @@ class MappingConfig:
     obstacle_weight: float = 0.3
     # [m] e-folding distance of a frame's vote with the cell's distance from the rover (0: equal
     # votes). Near ground is seen sharply; far ground is smeared across the wall's foot. On the
-    # Udacity test_dataset 0 gives 26.9% mapped at 96.6% fidelity, 3 gives 27.2% at 96.1%; on the
-    # Unity world (seed 1) 87.5% at 94.5% becomes 90.9% at 93.3%.
+    # Udacity test_dataset 0 gives 26.9% mapped at 96.6% fidelity, 3 gives 27.2% at 96.1%.
     vote_range: float = 3.0
 
     def __post_init__(self):
         _require(self.world_size > 0, "mapping.world_size must be positive")
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
         _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
-        _require(0 < self.obstacle_weight <= 1, f"mapping.obstacle_weight must be in (0, 1], got {self.obstacle_weight}")
+        _require(0 < self.obstacle_weight <= 1,
+                 f"mapping.obstacle_weight must be in (0, 1], got {self.obstacle_weight}")
 
 
 @dataclass(frozen=True)
@@ -201,11 +201,10 @@ class DecisionConfig:
                     "blocked_time", "blocked_distance", "stop_turn_timeout", "turn_stall_time", "reverse_throttle",
                     "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
                     "rock_lost_time", "rock_merge_radius", "pickup_retry", "pickup_backout", "stagnation_time",
-                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_distance", "revisit_age",
-                    "lookahead",
-                    "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
-                    "goal_blocked_limit", "impassable_ahead",
-                    "return_by", "return_speed", "return_detour", "give_up_by")
+                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_distance",
+                    "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius", "replan_interval",
+                    "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead", "return_by",
+                    "return_speed", "return_detour", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")

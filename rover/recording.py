@@ -246,4 +246,3 @@ def frame_telemetry(frame: RecordedFrame, jpeg: bytes, samples: Sequence[tuple[f
         steering_angle=frame.steering_angle, throttle=frame.throttle, brake=frame.brake, speed=frame.speed,
         x=frame.x, y=frame.y, pitch=frame.pitch, yaw=frame.yaw, roll=frame.roll, near_sample=False,
         picking_up=False, samples=samples, image=base64.b64encode(jpeg).decode("ascii"), culture=culture)
-
