@@ -11,15 +11,14 @@ Unity world, from the simulator's own camera mount (``SimParams``), and replays 
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from rover.camera import CameraPose, Renderer, body_rotation
+from rover.camera import CameraPose, Renderer, camera_pose
 from rover.config import Config
-from rover.dynamics import SimParams
+from rover.dynamics import BodyState, SimParams
 from rover.perception import Perceiver, Pose, WorldMap, signed_angle
 from rover.recording import read_recording
 from rover.replay import read_frame
@@ -30,13 +29,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def camera_at(frame, params: SimParams) -> CameraPose:
-    """RecordCam's pose, as the simulator places it, for a recorded rover pose on the floor
-    (sim-facts §1: mount rotated with the body)."""
-    pitch, roll = signed_angle(frame.pitch), signed_angle(frame.roll)
-    offset = body_rotation(pitch, roll) @ np.array([params.camera_ahead, 0.0, params.camera_up])
-    c, s = math.cos(math.radians(frame.yaw)), math.sin(math.radians(frame.yaw))
-    return CameraPose(x=frame.x + offset[0] * c - offset[1] * s, z=frame.y + offset[0] * s + offset[1] * c,
-                      height=offset[2] - params.origin_below_ground, yaw=frame.yaw, pitch=pitch, roll=roll)
+    """RecordCam's pose, as the simulator places it, for a recorded rover pose on the floor."""
+    body = BodyState(x=frame.x, z=frame.y, yaw=frame.yaw, elevation=-params.origin_below_ground,
+                     terrain_pitch=signed_angle(frame.pitch), roll=signed_angle(frame.roll))
+    return camera_pose(body, params)
 
 
 def main() -> int:
