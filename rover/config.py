@@ -77,6 +77,7 @@ class PerceptionConfig:
     map_stride: int = 2  # [px] map every n-th top-down row and column (2: a 0.2 m lattice, as good as 1, 4x cheaper)
     rock_min_pixels: int = 3  # [px] smallest yellow blob counted as a rock
     rock_range: float = 10.0  # [m] rocks farther than this are ignored
+    rock_size: float = 0.17  # [m] a sample's width (sim-facts §3: 0.14-0.20), to range one lying off the floor
 
     def __post_init__(self):
         _check_range("perception.terrain", self.terrain_low, self.terrain_high)
@@ -95,6 +96,7 @@ class PerceptionConfig:
         _require(self.map_stride >= 1, "perception.map_stride must be at least 1")
         _require(self.rock_min_pixels >= 1, "perception.rock_min_pixels must be at least 1")
         _require(self.rock_range > 0, "perception.rock_range must be positive")
+        _require(self.rock_size > 0, "perception.rock_size must be positive")
 
 
 @dataclass(frozen=True)

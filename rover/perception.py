@@ -327,22 +327,30 @@ class Perceiver:
                       perception: Perception) -> None:
         """Each yellow blob's base (its lowest row, at its centroid column) projected onto the ground.
 
+        A sample lying on a wall's slope sits above the floor, so its base projects far beyond
+        it, or past the horizon. When the ground puts a blob more than twice as far as its width
+        does (``rock_size`` seen across that many pixels), the width's distance is used instead.
         ``rock`` is the rock mask of the image rows from ``first_row`` down."""
+        cfg = self.config
         count, _, stats, centroids = cv2.connectedComponentsWithStats(rock, connectivity=8)
         # The homography's w changes sign at the horizon; the image's bottom centre is ground in front.
         front = to_ground[2] @ np.array([(IMAGE_WIDTH - 1) / 2, IMAGE_HEIGHT - 1, 1.0])
         best = None
         for label in range(1, count):
-            if stats[label, cv2.CC_STAT_AREA] < self.config.rock_min_pixels:
+            if stats[label, cv2.CC_STAT_AREA] < cfg.rock_min_pixels:
                 continue
             base_v = first_row + stats[label, cv2.CC_STAT_TOP] + stats[label, cv2.CC_STAT_HEIGHT] - 0.5
             u = centroids[label, 0]
             g = to_ground @ np.array([u, base_v, 1.0])
-            if g[2] * front <= 0:
-                continue
-            forward, left = g[0] / g[2], g[1] / g[2]
+            by_size = cfg.focal_px * cfg.rock_size / stats[label, cv2.CC_STAT_WIDTH]
+            if g[2] * front > 0 and math.hypot(g[0] / g[2] - cfg.camera_forward, g[1] / g[2]) <= 2.0 * by_size:
+                forward, left = g[0] / g[2], g[1] / g[2]
+            else:
+                bearing = math.atan2((IMAGE_WIDTH - 1) / 2 - u, cfg.focal_px)
+                forward = cfg.camera_forward + by_size * math.cos(bearing)
+                left = by_size * math.sin(bearing)
             dist, angle = to_polar(np.float64(forward), np.float64(left))
-            if dist > self.config.rock_range:
+            if dist > cfg.rock_range:
                 continue
             wx, wy = rover_to_world(forward, left, pose)
             perception.rocks_world.append((float(wx), float(wy)))

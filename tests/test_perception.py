@@ -42,6 +42,19 @@ def test_rock_threshold_finds_the_rock(calibration_dir, name):
     assert len(perception.rocks_world) == 1
 
 
+def test_a_rock_off_the_floor_is_ranged_by_its_width():
+    """A sample on a wall's slope shows at the horizon, where its base projects beyond any range."""
+    image = np.zeros((160, 320, 3), np.uint8)
+    image[76:82, 146:152] = (200, 180, 20)  # 6 px wide, 10 px left of the centre, its base on the horizon
+    perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
+    bearing = math.atan2(159.5 - 148.5, CONFIG.focal_px)
+    distance = CONFIG.focal_px * CONFIG.rock_size / 6
+    ahead, left = CONFIG.camera_forward + distance * math.cos(bearing), distance * math.sin(bearing)
+    assert perception.rock_dist == pytest.approx(math.hypot(ahead, left), rel=1e-6)
+    assert perception.rock_angle == pytest.approx(math.atan2(left, ahead), rel=1e-6)
+    assert perception.rocks_world == [pytest.approx((100.0 + ahead, 100.0 + left))]
+
+
 @pytest.mark.parametrize("name", ["example_grid1.jpg", "example_grid2.jpg"])
 def test_no_rock_in_the_grid_images(calibration_dir, name):
     image = load_rgb(calibration_dir / name)
