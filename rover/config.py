@@ -155,6 +155,8 @@ class DecisionConfig:
     recovery_turn: tuple[float, ...] = (1.5, 2.0, 4.0, 1.5, 1.5)  # [s] turn-in-place time per level
     recovery_steer: tuple[float, ...] = (-15.0, 15.0, -15.0, -15.0, 15.0)  # [deg] turn direction per level
     recovery_window: float = 20.0  # [s] a new block this soon after the last recovery escalates
+    reverse_check_time: float = 0.75  # [s] backing up that has moved the rover less than reverse_min_progress by
+    reverse_min_progress: float = 0.05  # [m] ... then drives it ahead instead (a rear corner caught on a wall)
     # Samples.
     rock_range: float = 10.0  # [m] rocks seen farther away are ignored
     approach_speed: float = 1.2  # [m/s] fastest approach to a rock
@@ -164,6 +166,8 @@ class DecisionConfig:
     rock_lost_time: float = 4.0  # [s] unseen this long, the rock is dropped
     rock_ignore_time: float = 60.0  # [s] a given-up rock is ignored this long
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
+    rock_seek_radius: float = 3.0  # [m] a located rock this close to a pickup is that sample; trips to one end this close
+    rock_seek_sightings: int = 3  # located this often, an uncollected rock is worth a trip of its own
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
     pickup_backout: float = 2.0  # [s] backing straight out after a pickup, before resuming
     # Exploration and paths on the rover's own map.
@@ -199,14 +203,14 @@ class DecisionConfig:
 
     def __post_init__(self):
         positive = ("throttle", "max_speed", "creep_speed", "decel", "stop_speed", "near_range", "ring_depth",
-                    "beam_width", "go_beam_width", "bin_width", "pixel_density", "corridor_half_width",
-                    "blocked_time", "blocked_distance", "stop_turn_timeout", "turn_stall_time", "reverse_throttle",
-                    "recovery_window", "rock_range", "approach_speed", "approach_gain", "approach_timeout",
-                    "rock_lost_time", "rock_merge_radius", "pickup_retry", "pickup_backout", "stagnation_time",
-                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_distance",
-                    "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius", "replan_interval",
-                    "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead", "return_by",
-                    "return_speed", "return_detour", "give_up_by")
+                    "beam_width", "go_beam_width", "bin_width", "pixel_density", "corridor_half_width", "blocked_time",
+                    "blocked_distance", "reverse_check_time", "reverse_min_progress", "stop_turn_timeout",
+                    "turn_stall_time", "reverse_throttle", "recovery_window", "rock_range", "approach_speed",
+                    "approach_gain", "approach_timeout", "rock_lost_time", "rock_merge_radius", "rock_seek_radius",
+                    "rock_seek_sightings", "pickup_retry", "pickup_backout", "stagnation_time", "frontier_retry",
+                    "wall_margin", "explore_radius", "search_radius", "revisit_distance", "revisit_age", "lookahead",
+                    "path_bend", "camera_trust", "arrive_radius", "replan_interval", "goal_timeout", "home_radius",
+                    "goal_blocked_limit", "impassable_ahead", "return_by", "return_speed", "return_detour", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")

@@ -82,6 +82,7 @@ class NavigationMemory:
     turn_time: float = 0.0  # [s]
     recovery_level: int = -1
     recovery_end: float = -math.inf  # [s]
+    reverse_from: tuple[float, float, float] | None = None  # x, y [m] where the current back-up began, and when [s]
     rock: tuple[float, float] | None = None  # [m] world position of the rock being approached
     rock_seen: float = 0.0  # [s]
     rock_ignored: list[tuple[float, float, float]] = field(default_factory=list)  # x, y [m], until [s]
@@ -98,6 +99,8 @@ class NavigationMemory:
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
     revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier
+    sought_rock: tuple[float, float] | None = None  # [m] the located rock the current goal is next to
+    rocks_sought: list[tuple[float, float]] = field(default_factory=list)  # [m] located rocks a trip was planned to
 
     def enter(self, mode: Mode, now: float, phase: str = "") -> None:
         self.mode, self.mode_since = mode, now
@@ -470,14 +473,26 @@ def _stop_turn_side(memory: NavigationMemory, s: Situation) -> float:
 
 
 def _blocked(memory: NavigationMemory, s: Situation) -> Command:
-    """Escalating recovery: back up (straight, then curving), settle, turn in place (side and length by
-    level), then resume."""
+    """Escalating recovery: back up (straight, then curving; ahead instead when backing up does not
+    move the rover), settle, turn in place (side and length by level), then resume."""
     cfg = s.config
     level = memory.recovery_level
     elapsed = s.now - memory.phase_since
     if memory.phase == "reverse":
-        if elapsed < cfg.recovery_reverse[level]:  # the later levels back out on a curve (wedged straight)
+        if memory.reverse_from is None or memory.reverse_from[2] != memory.phase_since:
+            memory.reverse_from = (*s.position, memory.phase_since)
+        backed = math.hypot(s.position[0] - memory.reverse_from[0], s.position[1] - memory.reverse_from[1])
+        if elapsed >= cfg.reverse_check_time and backed < cfg.reverse_min_progress:
+            memory.set_phase("ahead", s.now)  # a corner caught behind: only forward frees it
+            elapsed = 0.0
+        elif elapsed < cfg.recovery_reverse[level]:  # the later levels back out on a curve (wedged straight)
             return Command(throttle=-cfg.reverse_throttle, steer=cfg.recovery_reverse_steer[level])
+        else:
+            memory.set_phase("settle", s.now)
+            elapsed = 0.0
+    if memory.phase == "ahead":
+        if elapsed < cfg.recovery_reverse[level]:
+            return Command(throttle=cfg.reverse_throttle, steer=cfg.recovery_reverse_steer[level])
         memory.set_phase("settle", s.now)
         elapsed = 0.0
     if memory.phase == "settle":
@@ -587,6 +602,12 @@ def _arrive(memory: NavigationMemory, s: Situation) -> Command:
     if memory.mode is Mode.HOME:
         memory.enter(Mode.DONE, s.now)
         return _done(memory, s)
+    if memory.sought_rock is not None:  # next to a located rock: approach it as if just seen
+        memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
+        memory.rock, memory.rock_seen = memory.sought_rock, s.now
+        memory.resume = Mode.FORWARD
+        memory.enter(Mode.APPROACH, s.now)
+        return _approach(memory, s)
     return _finish_goal(memory, s)
 
 
@@ -655,10 +676,12 @@ def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.nda
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
-    """Plan to the nearest reachable frontier; with none left, search closer, then revisit old
+    """Plan to a located rock not yet collected, else to the nearest reachable frontier; with none left, search closer, then revisit old
     ground while samples are missing, or plan home when none are."""
     cfg = s.config
     navigable, known, cost = _planning_grids(memory, s)
+    if s.samples_left > 0 and _plan_rock(memory, s, cost):
+        return _travel(memory, s)
     frontier = _exploration_goals(memory, s, navigable, known, cost, cfg.frontier_min_cells)
     cells = planning.shortest_path(cost, _rover_cell(s), frontier) if frontier.any() else None
     log.debug("t=%.1f frontier search at (%.1f, %.1f): %d frontier cells, %s", s.now, *s.position,
@@ -677,6 +700,28 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     memory.last_gain_time = s.now
     memory.old_ground_since = None
     return None
+
+
+def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool:
+    """Drive next to the nearest located rock that no pickup took, once per rock.
+
+    An approach given up (lost from view behind a bend, timed out) or a sample glimpsed while
+    busy is left on the map; crawling rarely brings it into view again.
+    """
+    cfg = s.config
+    now_ignored = [(x, y) for x, y, until in memory.rock_ignored if until > s.now]
+    done = memory.collected + memory.rocks_sought + now_ignored
+    rocks = [rock for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings)
+             if all(math.hypot(rock[0] - x, rock[1] - y) >= cfg.rock_seek_radius for x, y in done)]
+    for rock in sorted(rocks, key=lambda r: math.hypot(r[0] - s.telemetry.x, r[1] - s.telemetry.y)):
+        memory.rocks_sought.append(rock)
+        goals = planning.disk_mask(cost.shape, [rock], cfg.rock_seek_radius) & np.isfinite(cost)
+        cells = planning.shortest_path(cost, _rover_cell(s), goals) if goals.any() else None
+        if cells is not None:
+            _set_path(memory, s, Mode.GOTO, cells)
+            memory.sought_rock = rock
+            return True
+    return False
 
 
 def _plan_revisit(memory: NavigationMemory, s: Situation, navigable: np.ndarray, cost: np.ndarray) -> bool:
@@ -730,6 +775,7 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
     memory.goal_since = s.now
     memory.goal_blocks = 0
     memory.revisiting = False
+    memory.sought_rock = None
     memory.planned_at = s.now
     memory.progress_xy = None
 
@@ -738,7 +784,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     """Re-plan to the same goal on the grown map; False when it became unreachable or (goto) explored."""
     navigable, known, cost = _planning_grids(memory, s)
     goal = memory.goal
-    if memory.mode is Mode.GOTO and not memory.revisiting:
+    if memory.mode is Mode.GOTO and not memory.revisiting and memory.sought_rock is None:
         frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
         near = planning.disk_mask(frontier.shape, [(goal[0] + 0.5, goal[1] + 0.5)], 1.5)
         if not (frontier & near).any():

@@ -232,10 +232,14 @@ def _run_until_blocked(rig: Rig, x: float = 100.0) -> float:
     return rig.now - started
 
 
-def _run_recovery(rig: Rig, x: float = 100.0) -> list:
+def _run_recovery(rig: Rig, x: float = 100.0, backs_up: bool = True) -> list:
+    """Step through a recovery facing +x; the rover moves back 0.05 m a frame under reverse
+    throttle unless ``backs_up`` is False (caught behind), and never moves forward."""
     commands = []
     while rig.mode is Mode.BLOCKED:
         commands.append(rig.step(OPEN_FIELD, speed=0.0, x=x))
+        if backs_up and commands[-1].throttle < 0:
+            x -= 0.05
         assert len(commands) < 200
     return commands
 
@@ -257,6 +261,21 @@ def test_blocked_recovery_backs_up_then_turns_in_place_then_resumes_forward():
     turning = [c for c in commands if c.throttle == 0 and c.brake == 0 and abs(c.steer) == 15.0]
     assert reversing and turning
     assert commands.index(reversing[-1]) < commands.index(turning[0])
+    assert rig.mode is Mode.FORWARD
+
+
+def test_a_recovery_that_cannot_back_up_drives_ahead_instead():
+    """A rear corner caught on a wall: reversing moves nothing, and turning in place swings the
+    corner further in, so forward is the only way out."""
+    rig = Rig()
+    _run_until_blocked(rig)
+    commands = _run_recovery(rig, backs_up=False)
+    turn = next(i for i, c in enumerate(commands) if c.throttle == 0 and c.brake == 0 and c.steer)
+    reversing = [i for i, c in enumerate(commands[:turn]) if c.throttle < 0]
+    ahead = [i for i, c in enumerate(commands[:turn]) if c.throttle > 0]
+    assert reversing and ahead and reversing[-1] < ahead[0]
+    assert len(reversing) * 0.1 == pytest.approx(CONFIG.reverse_check_time, abs=0.15)
+    assert len(ahead) * 0.1 == pytest.approx(CONFIG.recovery_reverse[0], abs=0.15)
     assert rig.mode is Mode.FORWARD
 
 
@@ -522,6 +541,38 @@ def test_with_samples_missing_and_nothing_left_to_search_the_rover_revisits_the_
     assert memory.goal[0] <= 91 and 98 <= memory.goal[1] <= 102  # the stalest cell, over revisit_distance away
     x, y = memory.path[-1]
     assert math.hypot(x - 120.0, y - 100.0) >= CONFIG.revisit_distance
+
+
+def _stagnate_in_swept_corridor(rig: Rig, rock_sightings: int) -> None:
+    """A swept corridor with a rock located (seen ``rock_sightings`` times) near its west end,
+    and the rover going to and fro at its east end, finding nothing."""
+    corridor(rig)
+    _drove(rig, range(90, 131))
+    for _ in range(rock_sightings):
+        rig.state.worldmap.add_rock(92.0, 104.0)
+    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+
+
+def test_a_located_rock_no_pickup_took_gets_a_trip_that_ends_in_an_approach():
+    rig = Rig()
+    _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings)
+    memory = rig.state.navigation
+    assert rig.mode is Mode.GOTO and memory.sought_rock == pytest.approx((92.0, 104.0))
+    goal = memory.goal
+    assert math.hypot(goal[0] + 0.5 - 92.0, goal[1] + 0.5 - 104.0) <= CONFIG.rock_seek_radius
+    rig.step(OPEN_FIELD, speed=0.5, x=goal[0] + 0.5, y=goal[1] + 0.5, sample_count=2)
+    assert rig.mode is Mode.APPROACH and memory.rock == pytest.approx((92.0, 104.0))
+    assert memory.rocks_sought == [pytest.approx((92.0, 104.0))]  # one trip per rock
+
+
+@pytest.mark.parametrize("collected", [False, True])
+def test_no_trip_to_a_rock_seen_too_rarely_or_already_picked_up(collected):
+    rig = Rig()
+    if collected:
+        rig.state.navigation.collected.append((92.8, 104.3))
+    _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings if collected else CONFIG.rock_seek_sightings - 1)
+    assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rocks_sought
 
 
 @pytest.mark.parametrize("samples_left, home_at", [(0, 40.0 / 3.0), (2, 30.0)])
