@@ -6,12 +6,14 @@ along the wall on its left, depth first through the canyons), ``stop``s and turn
 when the way closes, and counts as ``blocked`` when it asks for throttle but does not move.
 Added to it, each one small mode function picked from :data:`MODES`:
 
-* ``blocked`` is an escalating recovery (back up, turn one side, then the other, longer)
-  with fixed durations, so the seed's endless blocked <-> stop loop cannot happen;
+* ``blocked`` is an escalating recovery (back up, or drive ahead when backing up does not
+  move the rover; turn one side, then the other, longer) with fixed durations, so the seed's
+  endless blocked <-> stop loop cannot happen;
 * ``approach`` / ``pickup``: drive to a seen rock, stop when ``near_sample``, pick it up
   (only when near and stopped: the simulator freezes otherwise), wait, resume;
 * ``goto``: when crawling stops finding new ground, drive a planned path (rover's own map,
-  wall margin) to the nearest frontier; ``home``: back to the start at the end; ``done``.
+  wall margin) to a located rock no pickup took, else to the nearest frontier; ``home``: back
+  to the start at the end; ``done``.
 
 Only telemetry and the rover's own map are used, never the ground truth, so the same code
 drives the real simulator. The clock is the mission clock passed in as ``now``.
@@ -676,8 +678,8 @@ def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.nda
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
-    """Plan to a located rock not yet collected, else to the nearest reachable frontier; with none left, search closer, then revisit old
-    ground while samples are missing, or plan home when none are."""
+    """Plan to a located rock no pickup took, else to the nearest reachable frontier; with none
+    left, search closer, then revisit old ground while samples are missing, or plan home when none are."""
     cfg = s.config
     navigable, known, cost = _planning_grids(memory, s)
     if s.samples_left > 0 and _plan_rock(memory, s, cost):
