@@ -39,7 +39,8 @@ from rover.world import World, generate_world, unity_world
 log = logging.getLogger(__name__)
 
 HOME_RADIUS = 3.0  # [m] "returned home": stopped this close to the start
-STUCK_PROGRESS = 0.1  # [m] less progress than this while throttle is requested counts as stuck
+STUCK_PROGRESS = 0.1  # [m] less progress than this while asking to move counts as stuck ...
+STUCK_TURN = 10.0  # [deg] ... unless the heading has turned by this much
 STUCK_EVENT_S = 3.0  # [s] a stuck span this long counts as one stuck event
 MAP_POLL_S = 2.0  # [s] simulated time between map fetches for the progress bar and video
 VIDEO_EVERY_S = 0.2  # [s] simulated time between video frames
@@ -95,20 +96,25 @@ class MissionTracker:
     """Per-frame bookkeeping of the things the report needs that the controller does not know."""
 
     start: tuple[float, float]
-    stuck_anchor: tuple[float, float] | None = None
+    stuck_anchor: tuple[float, float, float] | None = None  # x, z [m], yaw [deg] where the span began
     stuck_since: float | None = None
     max_stuck_s: float = 0.0
     stuck_events: int = 0
     counted_this_span: bool = False
 
     def update(self, info: dict) -> None:
+        """A stuck span: the rover asks to move (throttle either way, or a turn in place) and
+        neither gets STUCK_PROGRESS away nor turns STUCK_TURN. Holding still (no input, or
+        braking without throttle: a pickup, the end) ends a span."""
         body, requested, now = info["body"], info["requested"], info["time"]
-        if requested.throttle == 0.0:
+        turn_in_place = requested.steer != 0.0 and not requested.motor_input
+        if requested.throttle == 0.0 and not turn_in_place:
             self.stuck_anchor = self.stuck_since = None
             return
-        here = (body.x, body.z)
-        if self.stuck_anchor is None or math.dist(here, self.stuck_anchor) >= STUCK_PROGRESS:
-            self.stuck_anchor, self.stuck_since, self.counted_this_span = here, now, False
+        anchor = self.stuck_anchor
+        if anchor is None or math.dist((body.x, body.z), anchor[:2]) >= STUCK_PROGRESS or \
+                abs((body.yaw - anchor[2] + 180.0) % 360.0 - 180.0) >= STUCK_TURN:
+            self.stuck_anchor, self.stuck_since, self.counted_this_span = (body.x, body.z, body.yaw), now, False
             return
         span = now - self.stuck_since
         self.max_stuck_s = max(self.max_stuck_s, span)

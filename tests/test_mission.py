@@ -68,8 +68,9 @@ def test_unity_world_needs_all_three_files(tmp_path, ground_truth_path):
         run_mission(MissionOptions(map_path=str(ground_truth_path), out_dir=str(tmp_path), progress=False))
 
 
-def frame(t, x, throttle):
-    return {"time": t, "body": BodyState(x=x, z=0.0, yaw=0.0), "requested": Control(throttle=throttle)}
+def frame(t, x, throttle, yaw=0.0, steer=0.0, brake=0.0):
+    return {"time": t, "body": BodyState(x=x, z=0.0, yaw=yaw),
+            "requested": Control(throttle=throttle, steer=steer, brake=brake)}
 
 
 def test_stuck_spans_count_time_with_throttle_and_no_progress():
@@ -86,6 +87,27 @@ def test_stuck_spans_count_time_with_throttle_and_no_progress():
         tracker.update(frame(t, 13.0, 0.0))
     assert tracker.max_stuck_s == pytest.approx(3.96 + 2 * 0.04)  # until the drive-away passes 0.1 m
     assert tracker.stuck_events == 1
+
+
+def test_a_wedged_rover_cycling_through_back_ups_and_turns_in_place_is_one_long_stuck_span():
+    """Generated world 2 once held the rover 300 s this way; throttle-only counting saw 2.5 s spans."""
+    tracker = MissionTracker(start=(0.0, 0.0))
+    t = 0.0
+    for _ in range(5):
+        for _ in range(40):  # backing up, not moving
+            t += 0.04
+            tracker.update(frame(t, 10.0, -0.6, yaw=77.0))
+        for i in range(40):  # turning in place, a degree and a half of headway
+            t += 0.04
+            tracker.update(frame(t, 10.0, 0.0, yaw=77.0 + 0.04 * i, steer=15.0))
+    assert tracker.max_stuck_s == pytest.approx(t - 0.04)  # from the first frame to the last
+    for i in range(40):  # a turn in place that makes headway is not stuck
+        t += 0.04
+        tracker.update(frame(t, 10.0, 0.0, yaw=80.0 + 1.8 * i, steer=15.0))
+    for _ in range(100):  # braked for a pickup: holding still on purpose
+        t += 0.04
+        tracker.update(frame(t, 10.0, 0.0, yaw=150.0, brake=1.0))
+    assert tracker.stuck_anchor is None and tracker.stuck_events == 1
 
 
 def test_a_config_object_reaches_the_drive_process_and_the_report(tmp_path):
