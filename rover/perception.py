@@ -31,6 +31,8 @@ from rover.config import MappingConfig, PerceptionConfig
 IMAGE_HEIGHT, IMAGE_WIDTH = 160, 320
 TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down view, like the starter's warp
 
+_IMAGE_FRAME = np.float32([[0, 0], [IMAGE_WIDTH - 1, 0], [IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1], [0, IMAGE_HEIGHT - 1]])
+
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
 
@@ -109,12 +111,18 @@ def signed_angle(degrees: float) -> float:
 
 def camera_rotation(pitch_deg: float, roll_deg: float) -> np.ndarray:
     """Level-from-body rotation for Unity pitch/roll in degrees (0..360 accepted), sim-facts §9."""
+    return np.array(_rotation_rows(pitch_deg, roll_deg))
+
+
+def _rotation_rows(pitch_deg: float, roll_deg: float) -> tuple[tuple[float, float, float], ...]:
+    """:func:`camera_rotation` as plain floats: the rotation about +Y by pitch times the one about +X by -roll.
+
+    Written out, since numpy's per-call cost on 3x3 matrices dominates a homography cache miss.
+    """
     p = math.radians(signed_angle(pitch_deg))
     r = -math.radians(signed_angle(roll_deg))
     cp, sp, cr, sr = math.cos(p), math.sin(p), math.cos(r), math.sin(r)
-    about_y = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    about_x = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return about_y @ about_x
+    return (cp, sp * sr, sp * cr), (0.0, cr, -sr), (-sp, cp * sr, cp * cr)
 
 
 def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -122,15 +130,20 @@ def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
 
     The ground is the plane origin_below_ground above the rover origin in the level frame;
     the body (and the camera with it) is tilted by the given pitch and roll about the origin.
+    It is projection @ rotation.T @ plane, with plane the translation to the camera (rotation
+    @ mount) and the ground's height below it, and projection the pinhole (u = cx - f·Y/X,
+    v = cy - f·Z/X) of level-frame coordinates.
     """
-    rotation = camera_rotation(pitch_deg, roll_deg)
-    camera = rotation @ np.array([config.camera_forward, 0.0, config.camera_mount_height])
-    plane = np.array([[1.0, 0.0, -camera[0]], [0.0, 1.0, -camera[1]],
-                      [0.0, 0.0, config.origin_below_ground - camera[2]]])
+    rotation = _rotation_rows(pitch_deg, roll_deg)
+    forward, height = config.camera_forward, config.camera_mount_height
+    camera = [row[0] * forward + row[2] * height for row in rotation]
+    depth = config.origin_below_ground - camera[2]
     f = config.focal_px
     cx, cy = (IMAGE_WIDTH - 1) / 2, (IMAGE_HEIGHT - 1) / 2
-    projection = np.array([[cx, -f, 0.0], [cy, 0.0, -f], [1.0, 0.0, 0.0]])
-    return projection @ rotation.T @ plane
+    # rows of projection @ rotation.T: column j of the product is rotation's row j seen by the pinhole
+    view = ([cx * row[0] - f * row[1] for row in rotation], [cy * row[0] - f * row[2] for row in rotation],
+            [row[0] for row in rotation])
+    return np.array([[a, b, c * depth - a * camera[0] - b * camera[1]] for a, b, c in view])
 
 
 def destination_points(config: PerceptionConfig) -> np.ndarray:
@@ -169,12 +182,14 @@ def image_to_ground(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
     otherwise the camera model alone is used.
     """
     tilted = np.linalg.inv(ground_to_image(config, pitch_deg, roll_deg))
-    if config.geometry == "model":
-        homography = tilted
-    else:
-        level = ground_to_image(config)
-        homography = top_down_to_ground(config) @ calibrated_warp(config) @ level @ tilted
+    homography = tilted if config.geometry == "model" else _level_to_calibrated(config) @ tilted
     return homography / homography[2, 2]
+
+
+@functools.lru_cache(maxsize=8)
+def _level_to_calibrated(config: PerceptionConfig) -> np.ndarray:
+    """Level-frame ground -> image -> calibrated top-down -> ground: the same for every frame of a config."""
+    return top_down_to_ground(config) @ calibrated_warp(config) @ ground_to_image(config)
 
 
 def to_polar(forward: np.ndarray, left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -222,9 +237,10 @@ class Perceiver:
         self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
         # Beyond this distance from every map edge [m], every lattice point lies on the map.
         self._inland = config.map_range + 1.0
+        near = max(forward.min(), config.camera_forward + 0.05)
+        # The top-down view's ground corners (forward, left, 1) [m], in order around the quadrilateral.
         self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
-                                    [max(forward.min(), config.camera_forward + 0.05), left.max(), 1.0],
-                                    [max(forward.min(), config.camera_forward + 0.05), left.min(), 1.0]])
+                                    [near, left.min(), 1.0], [near, left.max(), 1.0]])
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}
 
     def homographies(self, pose: Pose) -> tuple[np.ndarray, np.ndarray, int]:
@@ -253,9 +269,8 @@ class Perceiver:
     def _first_row(self, to_image: np.ndarray) -> int:
         """Topmost image row inside the top-down view's ground footprint (its quadrilateral clipped to the image)."""
         corners = self._footprint @ to_image.T
-        quad = np.float32(corners[:, :2] / corners[:, 2:])[[0, 1, 3, 2]]
-        frame = np.float32([[0, 0], [IMAGE_WIDTH - 1, 0], [IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1], [0, IMAGE_HEIGHT - 1]])
-        area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), frame)
+        quad = (corners[:, :2] / corners[:, 2:]).astype(np.float32)
+        area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), _IMAGE_FRAME)
         if area <= 0 or visible is None:
             return 0
         return min(max(math.floor(visible[:, 0, 1].min()) - 1, 0), IMAGE_HEIGHT - 1)
