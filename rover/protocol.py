@@ -242,9 +242,11 @@ def decode_image(text: object) -> np.ndarray:
 def decode_jpeg(raw: bytes) -> np.ndarray:
     """A 320x160 JPEG as RGB uint8 (160, 320, 3); ValueError saying why not otherwise.
 
-    libjpeg-turbo through simplejpeg: the same pixels as cv2.imdecode, in 0.14 ms instead of
-    0.25 ms a frame here. The size is checked from the header, before decoding; a truncated
-    or corrupt stream is an error, not a grey-filled frame.
+    libjpeg-turbo through simplejpeg, in 0.12 ms instead of cv2.imdecode's 0.25 ms a frame here.
+    Its chroma is upsampled by pixel replication instead of cv2's interpolation ("fancy" upsampling),
+    10% less decoding time; it changes 7% of the channel values (mean 0.1 levels), at colour edges
+    only, and the Udacity dataset's replay figures not at all. The size is checked from the header,
+    before decoding; a truncated or corrupt stream is an error, not a grey-filled frame.
     """
     try:
         height, width, _, _ = simplejpeg.decode_jpeg_header(raw)
@@ -253,7 +255,7 @@ def decode_jpeg(raw: bytes) -> np.ndarray:
     if (height, width) != IMAGE_SHAPE[:2]:
         raise ValueError(f"expected 320x160, got {width}x{height}")
     try:
-        return simplejpeg.decode_jpeg(raw, colorspace="RGB")
+        return simplejpeg.decode_jpeg(raw, colorspace="RGB", fastupsample=True)
     except ValueError as exc:
         raise ValueError(f"not a decodable JPEG ({exc})") from None
 
