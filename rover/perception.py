@@ -470,12 +470,11 @@ class WorldMap:
         image gives exactly :meth:`navigable_mask`.
         """
         obs, rock, nav = self._planes
-        masks = (cv2.compare(obs, nav, cv2.CMP_GT),
-                 cv2.compare(rock, 0.0, cv2.CMP_GT),
-                 cv2.bitwise_and(cv2.compare(nav, obs, cv2.CMP_GE), cv2.compare(nav, 0.0, cv2.CMP_GT)))
+        nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
+        masks = (cv2.bitwise_not(nav_wins), cv2.compare(rock, 0.0, cv2.CMP_GT),
+                 cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
         channels = []
-        for values, mask in zip((obs, rock, nav), masks):
-            top = float(values.max())
+        for values, mask, top in zip((obs, rock, nav), masks, self._planes.reshape(3, -1).max(axis=1).tolist()):
             scaled = cv2.convertScaleAbs(values, alpha=254.0 / top if top > 0 else 0.0, beta=1.0)
             channels.append(cv2.bitwise_and(scaled, mask))
         return cv2.merge(channels)
