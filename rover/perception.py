@@ -31,8 +31,6 @@ from rover.config import MappingConfig, PerceptionConfig
 IMAGE_HEIGHT, IMAGE_WIDTH = 160, 320
 TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down view, like the starter's warp
 
-_IMAGE_FRAME = np.float32([[0, 0], [IMAGE_WIDTH - 1, 0], [IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1], [0, IMAGE_HEIGHT - 1]])
-
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
 
@@ -134,6 +132,12 @@ def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
     @ mount) and the ground's height below it, and projection the pinhole (u = cx - f·Y/X,
     v = cy - f·Z/X) of level-frame coordinates.
     """
+    return np.array(_ground_to_image_rows(config, pitch_deg, roll_deg))
+
+
+def _ground_to_image_rows(config: PerceptionConfig, pitch_deg: float, roll_deg: float) -> list[list[float]]:
+    """:func:`ground_to_image` in plain floats (a homography cache miss runs on cold caches, where
+    numpy's per-call cost on 3x3 matrices is several times that of the arithmetic)."""
     rotation = _rotation_rows(pitch_deg, roll_deg)
     forward, height = config.camera_forward, config.camera_mount_height
     camera = [row[0] * forward + row[2] * height for row in rotation]
@@ -143,7 +147,7 @@ def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
     # rows of projection @ rotation.T: column j of the product is rotation's row j seen by the pinhole
     view = ([cx * row[0] - f * row[1] for row in rotation], [cy * row[0] - f * row[2] for row in rotation],
             [row[0] for row in rotation])
-    return np.array([[a, b, c * depth - a * camera[0] - b * camera[1]] for a, b, c in view])
+    return [[a, b, c * depth - a * camera[0] - b * camera[1]] for a, b, c in view]
 
 
 def destination_points(config: PerceptionConfig) -> np.ndarray:
@@ -181,15 +185,58 @@ def image_to_ground(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
     (tilted image -> ground -> level image), so at zero pitch and roll it *is* the calibration;
     otherwise the camera model alone is used.
     """
-    tilted = np.linalg.inv(ground_to_image(config, pitch_deg, roll_deg))
-    homography = tilted if config.geometry == "model" else _level_to_calibrated(config) @ tilted
-    return homography / homography[2, 2]
+    return np.array(_image_to_ground_rows(config, pitch_deg, roll_deg))
+
+
+def _image_to_ground_rows(config: PerceptionConfig, pitch_deg: float, roll_deg: float) -> list[list[float]]:
+    """:func:`image_to_ground` in plain floats, as :func:`_ground_to_image_rows`."""
+    homography = _inverse3(_ground_to_image_rows(config, pitch_deg, roll_deg))
+    if config.geometry != "model":
+        homography = _product3(_level_to_calibrated(config), homography)
+    w = homography[2][2]
+    return [[value / w for value in row] for row in homography]
+
+
+def _product3(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """The 3x3 matrix product a @ b in plain floats."""
+    columns = list(zip(*b))
+    return [[row[0] * column[0] + row[1] * column[1] + row[2] * column[2] for column in columns] for row in a]
+
+
+def _inverse3(m: list[list[float]]) -> list[list[float]]:
+    """Inverse of a 3x3 matrix by its adjugate, in plain floats (np.linalg.inv takes some 25 us on cold caches)."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+    scale = 1.0 / (a * co_a + b * co_b + c * co_c)
+    return [[co_a * scale, (c * h - b * i) * scale, (b * f - c * e) * scale],
+            [co_b * scale, (a * i - c * g) * scale, (c * d - a * f) * scale],
+            [co_c * scale, (b * g - a * h) * scale, (a * e - b * d) * scale]]
+
+
+def _clipped_top(polygon: list[tuple[float, float]], right: float, bottom: float) -> float | None:
+    """Smallest y of a convex polygon clipped to [0, right] x [0, bottom] (Sutherland-Hodgman); None if nothing is left."""
+    for axis, bound, sign in ((0, 0.0, 1.0), (0, right, -1.0), (1, 0.0, 1.0), (1, bottom, -1.0)):
+        clipped = []
+        previous = polygon[-1]
+        was_inside = sign * (previous[axis] - bound) >= 0.0
+        for point in polygon:
+            inside = sign * (point[axis] - bound) >= 0.0
+            if inside != was_inside:
+                t = (bound - previous[axis]) / (point[axis] - previous[axis])
+                clipped.append((previous[0] + t * (point[0] - previous[0]), previous[1] + t * (point[1] - previous[1])))
+            if inside:
+                clipped.append(point)
+            previous, was_inside = point, inside
+        if len(clipped) < 3:
+            return None
+        polygon = clipped
+    return min(y for _, y in polygon)
 
 
 @functools.lru_cache(maxsize=8)
-def _level_to_calibrated(config: PerceptionConfig) -> np.ndarray:
+def _level_to_calibrated(config: PerceptionConfig) -> list[list[float]]:
     """Level-frame ground -> image -> calibrated top-down -> ground: the same for every frame of a config."""
-    return top_down_to_ground(config) @ calibrated_warp(config) @ ground_to_image(config)
+    return (top_down_to_ground(config) @ calibrated_warp(config) @ ground_to_image(config)).tolist()
 
 
 def to_polar(forward: np.ndarray, left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -237,10 +284,11 @@ class Perceiver:
         self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
         # Beyond this distance from every map edge [m], every lattice point lies on the map.
         self._inland = config.map_range + 1.0
-        near = max(forward.min(), config.camera_forward + 0.05)
-        # The top-down view's ground corners (forward, left, 1) [m], in order around the quadrilateral.
-        self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
-                                    [near, left.min(), 1.0], [near, left.max(), 1.0]])
+        near = max(float(forward.min()), config.camera_forward + 0.05)
+        # The top-down view's ground corners (forward, left) [m], in order around the quadrilateral.
+        far, left_edge, right_edge = float(forward.max()), float(left.max()), float(left.min())
+        self._footprint = ((far, left_edge), (far, right_edge), (near, right_edge), (near, left_edge))
+        self._td_to_ground_rows = self._td_to_ground.tolist()
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}
 
     def homographies(self, pose: Pose) -> tuple[np.ndarray, np.ndarray, int]:
@@ -256,24 +304,25 @@ class Perceiver:
             return cached
         if key is not None:
             pitch, roll = key[0] * step, key[1] * step
-        to_ground = image_to_ground(self.config, pitch, roll)
-        to_image = np.linalg.inv(to_ground)
-        first_row = self._first_row(to_image)
-        result = (to_ground, to_image @ self._td_to_ground, first_row)
+        to_ground = _image_to_ground_rows(self.config, pitch, roll)
+        to_image = _inverse3(to_ground)
+        result = (np.array(to_ground), np.array(_product3(to_image, self._td_to_ground_rows)), self._first_row(to_image))
         if key is not None:
             if len(self._cache) >= 4096:
                 self._cache.clear()
             self._cache[key] = result
         return result
 
-    def _first_row(self, to_image: np.ndarray) -> int:
-        """Topmost image row inside the top-down view's ground footprint (its quadrilateral clipped to the image)."""
-        corners = self._footprint @ to_image.T
-        quad = (corners[:, :2] / corners[:, 2:]).astype(np.float32)
-        area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), _IMAGE_FRAME)
-        if area <= 0 or visible is None:
-            return 0
-        return min(max(math.floor(visible[:, 0, 1].min()) - 1, 0), IMAGE_HEIGHT - 1)
+    def _first_row(self, to_image: list[list[float]]) -> int:
+        """Topmost image row inside the top-down view's ground footprint (its quadrilateral clipped to the image).
+
+        Plain floats (a cache miss runs on cold caches, where OpenCV's polygon calls cost 30 us)."""
+        quad = []
+        for forward, left in self._footprint:
+            u, v, w = (row[0] * forward + row[1] * left + row[2] for row in to_image)
+            quad.append((u / w, v / w))
+        top = _clipped_top(quad, IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1)
+        return 0 if top is None else min(max(math.floor(top) - 1, 0), IMAGE_HEIGHT - 1)
 
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""

@@ -288,3 +288,18 @@ def test_thresholding_only_the_sampled_rows_changes_nothing(dataset_dir, pitch, 
             + color_thresh(image, CONFIG.rock_low, CONFIG.rock_high)).astype(np.uint8)
     expected = cv2.warpPerspective(full, td_to_image, (320, 160), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
     assert np.array_equal(perceiver.perceive(image, pose).labels, expected)
+
+
+@pytest.mark.parametrize("pitch, roll", [(0.0, 0.0), (1.4, 0.0), (358.5, 0.0), (0.0, 2.9), (2.5, 357.5), (8.0, 352.0),
+                                         (15.0, 0.0), (0.0, 345.0)])
+def test_first_row_is_the_topmost_row_the_top_down_view_samples(pitch, roll):
+    """The footprint clipped to the image starts within two rows above the highest pixel the warp reads."""
+    perceiver = Perceiver(CONFIG)
+    _, td_to_image, first_row = perceiver.homographies(Pose(0.0, 0.0, 0.0, pitch, roll))
+    rows, cols = np.mgrid[0:160, 0:320]
+    u, v, w = td_to_image @ np.stack([cols.ravel(), rows.ravel(), np.ones(rows.size)])
+    u, v = u / w, v / w
+    in_front = w * w[160] > 0  # the same side of the camera as the far ground (top row, centre)
+    sampled = in_front & (u >= 0) & (u <= 319) & (v >= 0) & (v <= 159)
+    assert sampled.any()
+    assert v[sampled].min() - 2 <= first_row <= v[sampled].min()
