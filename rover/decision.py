@@ -41,6 +41,8 @@ log = logging.getLogger(__name__)
 MAX_STEER = 15.0  # [deg] the simulator clamps steering here
 ARM_REACH = 0.84  # [m] near_sample's capsule centre ahead of the rover origin (sim-facts section 3)
 MIN_THROTTLE = 0.02  # keeps motor input on while driving, so a slow rover never starts turning in place
+LANE_STEP, LANE_RANGE = 0.5, 20.0  # [m] forward_clearance's slices and their reach
+_RING_LOW = -math.pi / 2  # [rad] the lower edge of no_obstacle_ahead's rightmost bin
 
 
 class Mode(Enum):
@@ -120,6 +122,7 @@ class Situation:
     samples_left: int
     open_ahead: bool
     regions: list[tuple[float, float]]  # [rad] navigable (low, high), right to left
+    ring_counts: np.ndarray  # navigable points per close-range angular bin (ring_bins)
     clearance: float  # [m] free lane straight ahead
 
     @property
@@ -141,13 +144,32 @@ def no_obstacle_ahead(dist: np.ndarray, angles: np.ndarray, thresh: float, angle
     wide, as (low, high) angles [rad, left positive] from right to left. The way ahead is
     open when a region reaches at least ``angle_thresh / 2`` to both sides of straight ahead.
     """
+    bins = ring_bins(dist, angles, thresh, ring_depth, bin_width)
+    counts = np.bincount(bins[bins >= 0], minlength=ring_bin_count(bin_width))
+    return open_regions(counts, thresh, angle_thresh, ring_depth=ring_depth, bin_width=bin_width, fill=fill,
+                        density=density)
+
+
+def ring_bin_count(bin_width: float) -> int:
+    """Angular bins of ``bin_width`` [rad] covering -90..90 deg."""
+    return int(math.ceil(math.pi / bin_width))
+
+
+def ring_bins(dist: np.ndarray, angles: np.ndarray, thresh: float, ring_depth: float, bin_width: float) -> np.ndarray:
+    """Each point's angular bin (from -90 deg) in the ring ``thresh - ring_depth <= dist <= thresh``; -1 outside."""
+    near = (dist >= thresh - ring_depth) & (dist <= thresh)
+    index = np.floor((angles[near] - _RING_LOW) / bin_width).astype(np.int64)
+    index[(index < 0) | (index >= ring_bin_count(bin_width))] = -1
+    bins = np.full(dist.shape, -1, np.int64)
+    bins[near] = index
+    return bins
+
+
+def open_regions(counts: np.ndarray, thresh: float, angle_thresh: float, *, ring_depth: float = 1.0,
+                 bin_width: float = math.radians(2.0), fill: float = 0.4,
+                 density: float = 100.0) -> tuple[bool, list[tuple[float, float]]]:
+    """:func:`no_obstacle_ahead` from the navigable points per bin of :func:`ring_bins`."""
     inner = thresh - ring_depth
-    near = (dist >= inner) & (dist <= thresh)
-    n_bins = int(math.ceil(math.pi / bin_width))
-    edges_low = -math.pi / 2
-    index = np.floor((angles[near] - edges_low) / bin_width).astype(np.int64)
-    index = index[(index >= 0) & (index < n_bins)]
-    counts = np.bincount(index, minlength=n_bins)
     # Pixels sit on a 0.1 m grid, coarser than a bin at this range: judge each bin with its neighbours.
     neighbourhood = counts.copy()
     neighbourhood[1:] += counts[:-1]
@@ -158,7 +180,7 @@ def no_obstacle_ahead(dist: np.ndarray, angles: np.ndarray, thresh: float, angle
     padded = np.concatenate(([False], navigable, [False]))
     changes = np.flatnonzero(padded[1:] != padded[:-1]).tolist()
     for first, stop in zip(changes[::2], changes[1::2]):
-        low, high = edges_low + first * bin_width, edges_low + stop * bin_width
+        low, high = _RING_LOW + first * bin_width, _RING_LOW + stop * bin_width
         if high - low >= angle_thresh - 1e-9:
             regions.append((float(low), float(high)))
     half = angle_thresh / 2.0
@@ -174,18 +196,37 @@ def get_steer_angle(regions: list[tuple[float, float]]) -> float:
     return clamp(math.degrees((low + high) / 2.0), -MAX_STEER, MAX_STEER)
 
 
-def forward_clearance(dist: np.ndarray, angles: np.ndarray, half_width: float, *, step: float = 0.5,
-                      fill: float = 0.4, density: float = 100.0, max_range: float = 20.0) -> float:
+def forward_clearance(dist: np.ndarray, angles: np.ndarray, half_width: float, *, step: float = LANE_STEP,
+                      fill: float = 0.4, density: float = 100.0, max_range: float = LANE_RANGE) -> float:
     """[m] How far the navigable lane ``2 * half_width`` wide reaches straight ahead.
 
     The lane is cut into ``step`` [m] slices; the clearance ends at the first slice with
     less than ``fill`` of open ground's pixels after the first filled one (the camera does
     not see the ground right in front of the wheels). 0 when no slice is filled.
     """
+    slices = lane_slices(dist, angles, half_width, step, max_range)
+    counts = np.bincount(slices[slices >= 0], minlength=lane_slice_count(step, max_range))
+    return lane_clearance(counts, half_width, step=step, fill=fill, density=density)
+
+
+def lane_slice_count(step: float, max_range: float) -> int:
+    """Slices of ``step`` [m] up to ``max_range`` [m], the last one partial."""
+    return int(max_range / step) + 1
+
+
+def lane_slices(dist: np.ndarray, angles: np.ndarray, half_width: float, step: float, max_range: float) -> np.ndarray:
+    """Each point's ``step`` [m] slice ahead in the lane |left| <= half_width, 0 < forward < max_range; -1 outside."""
     lane = np.flatnonzero(np.abs(dist * np.sin(angles)) <= half_width)  # forward only for the few in the lane
     forward = dist.take(lane) * np.cos(angles.take(lane))
-    forward = forward[(forward > 0) & (forward < max_range)]
-    counts = np.bincount((forward / step).astype(np.int64), minlength=int(max_range / step) + 1)
+    ahead = (forward > 0) & (forward < max_range)
+    slices = np.full(dist.shape, -1, np.int64)
+    slices[lane[ahead]] = (forward[ahead] / step).astype(np.int64)
+    return slices
+
+
+def lane_clearance(counts: np.ndarray, half_width: float, *, step: float = LANE_STEP, fill: float = 0.4,
+                   density: float = 100.0) -> float:
+    """:func:`forward_clearance` from the navigable points per slice of :func:`lane_slices`."""
     filled = (counts >= fill * density * step * 2.0 * half_width).tolist()
     if True not in filled:
         return 0.0
@@ -252,16 +293,20 @@ def decide(state: "RoverState", telemetry: Telemetry, perception: Perception, co
            now: float) -> Command:
     """Pick the command for this frame; updates ``state.navigation`` in place."""
     memory = state.navigation
-    is_open, regions = no_obstacle_ahead(
-        perception.nav_dists, perception.nav_angles, config.near_range, math.radians(config.beam_width),
-        ring_depth=config.ring_depth, bin_width=math.radians(config.bin_width), fill=config.bin_fill,
-        density=config.pixel_density)
+    bin_width = math.radians(config.bin_width)
+    ring_counts = perception.nav_histogram(ring_bins, (config.near_range, config.ring_depth, bin_width),
+                                           ring_bin_count(bin_width))
+    is_open, regions = open_regions(
+        ring_counts, config.near_range, math.radians(config.beam_width), ring_depth=config.ring_depth,
+        bin_width=bin_width, fill=config.bin_fill, density=config.pixel_density)
+    lane_counts = perception.nav_histogram(lane_slices, (config.corridor_half_width, LANE_STEP, LANE_RANGE),
+                                           lane_slice_count(LANE_STEP, LANE_RANGE))
     situation = Situation(
         telemetry=telemetry, perception=perception, config=config, now=now, worldmap=state.worldmap,
         start=state.start or (telemetry.x, telemetry.y), samples_left=telemetry.sample_count,
-        open_ahead=is_open, regions=regions,
-        clearance=forward_clearance(perception.nav_dists, perception.nav_angles, config.corridor_half_width,
-                                    fill=config.bin_fill, density=config.pixel_density))
+        open_ahead=is_open, regions=regions, ring_counts=ring_counts,
+        clearance=lane_clearance(lane_counts, config.corridor_half_width, step=LANE_STEP, fill=config.bin_fill,
+                                 density=config.pixel_density))
     _remember_ground(memory, situation)
     _interrupt(memory, situation)
     command = MODES[memory.mode](memory, situation)
@@ -445,10 +490,9 @@ def _stop(memory: NavigationMemory, s: Situation) -> Command:
         if abs(s.telemetry.speed) > cfg.stop_speed:
             return Command(brake=cfg.brake)
         memory.set_phase("turning", s.now)
-    wide_open, _ = no_obstacle_ahead(
-        s.perception.nav_dists, s.perception.nav_angles, cfg.near_range, math.radians(cfg.go_beam_width),
-        ring_depth=cfg.ring_depth, bin_width=math.radians(cfg.bin_width), fill=cfg.bin_fill,
-        density=cfg.pixel_density)
+    wide_open, _ = open_regions(
+        s.ring_counts, cfg.near_range, math.radians(cfg.go_beam_width), ring_depth=cfg.ring_depth,
+        bin_width=math.radians(cfg.bin_width), fill=cfg.bin_fill, density=cfg.pixel_density)
     if wide_open:
         memory.enter(Mode.FORWARD, s.now)
         memory.progress_xy = None

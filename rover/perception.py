@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -54,8 +55,9 @@ class _OnFirstRead:
     """A dataclass field that may be given a zero-argument function instead of its value;
     the function runs when the field is first read, and its result is kept.
 
-    The Perceiver hands the obstacle points over this way: the decision step never reads
-    them, so driving does not pay for gathering some 20 000 of them every frame.
+    The Perceiver hands the point arrays over this way: the decision step counts navigable
+    points through :meth:`Perception.nav_histogram` and never reads the obstacle points, so
+    driving does not pay for gathering some 30 000 points every frame.
     """
 
     def __set_name__(self, owner, name: str) -> None:
@@ -83,8 +85,8 @@ class Perception:
     """
 
     vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
-    nav_dists: np.ndarray  # [m] navigable ground points
-    nav_angles: np.ndarray  # [rad]
+    nav_dists: np.ndarray = _OnFirstRead()  # [m] navigable ground points
+    nav_angles: np.ndarray = _OnFirstRead()  # [rad]
     obs_dists: np.ndarray = _OnFirstRead()  # [m] obstacle points (in view, neither terrain nor rock)
     obs_angles: np.ndarray = _OnFirstRead()  # [rad]
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
@@ -95,6 +97,43 @@ class Perception:
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
     origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
     labels: np.ndarray | None = field(default=None, repr=False)  # (160, 320) uint8 top-down class codes
+    grid: "PixelGrid | None" = field(default=None, repr=False)  # the polar coordinates of the labels' pixels
+
+    def nav_histogram(self, binner: Callable[..., np.ndarray], args: tuple, length: int) -> np.ndarray:
+        """Navigable points per bin, where ``binner(dists, angles, *args)`` gives each point's bin in
+        [0, length) or -1 for none (a pure function of a point's distance and angle).
+
+        With the labels and their grid, the bins are the grid's, computed once per (binner, args):
+        the same counts as binning :attr:`nav_dists` and :attr:`nav_angles`, without gathering them.
+        """
+        if self.grid is None or self.labels is None:
+            bins = binner(self.nav_dists, self.nav_angles, *args)
+            return np.bincount(bins[bins >= 0], minlength=length)
+        pixels, bins = self.grid.bins(binner, args)
+        return np.bincount(bins[self.labels.reshape(-1).take(pixels) == NAVIGABLE], minlength=length)
+
+
+class PixelGrid:
+    """Distance [m] and angle [rad] of every top-down pixel (flat float32, the values the point arrays
+    hold), and per question asked of them the pixels that fall in a bin, with their bins."""
+
+    _MAX_TABLES = 64
+
+    def __init__(self, dists: np.ndarray, angles: np.ndarray):
+        self.dists, self.angles = dists, angles
+        self._tables: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def bins(self, binner: Callable[..., np.ndarray], args: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """(flat indices of the pixels ``binner`` puts in a bin, their bins)."""
+        key = (binner, args)
+        table = self._tables.get(key)
+        if table is None:
+            bins = binner(self.dists, self.angles, *args)
+            pixels = np.flatnonzero(bins >= 0)
+            if len(self._tables) >= self._MAX_TABLES:
+                self._tables.clear()
+            table = self._tables[key] = (pixels, bins[pixels])
+        return table
 
 
 def color_thresh(image: np.ndarray, low, high) -> np.ndarray:
@@ -214,7 +253,9 @@ def _inverse3(m: list[list[float]]) -> list[list[float]]:
 
 
 def _clipped_top(polygon: list[tuple[float, float]], right: float, bottom: float) -> float | None:
-    """Smallest y of a convex polygon clipped to [0, right] x [0, bottom] (Sutherland-Hodgman); None if nothing is left."""
+    """Smallest y of a convex polygon clipped to [0, right] x [0, bottom] (Sutherland-Hodgman).
+
+    None if nothing is left."""
     for axis, bound, sign in ((0, 0.0, 1.0), (0, right, -1.0), (1, 0.0, 1.0), (1, bottom, -1.0)):
         clipped = []
         previous = polygon[-1]
@@ -274,6 +315,7 @@ class Perceiver:
         dists, angles = to_polar(forward, left)
         # Per top-down pixel, distance + 1j·angle as float32 pairs: one boolean gather fetches both.
         self._polar = (dists.astype(np.float32) + 1j * angles.astype(np.float32)).ravel().astype(np.complex64)
+        self.grid = PixelGrid(self._polar.real.copy(), self._polar.imag.copy())
         # The mapping lattice: every map_stride-th top-down pixel within map_range, as flat
         # top-down indices and their rover-frame forward + 1j·left [m] (so that a complex
         # multiply by the heading rotates them into the world frame).
@@ -306,7 +348,8 @@ class Perceiver:
             pitch, roll = key[0] * step, key[1] * step
         to_ground = _image_to_ground_rows(self.config, pitch, roll)
         to_image = _inverse3(to_ground)
-        result = (np.array(to_ground), np.array(_product3(to_image, self._td_to_ground_rows)), self._first_row(to_image))
+        td_to_image = _product3(to_image, self._td_to_ground_rows)
+        result = (np.array(to_ground), np.array(td_to_image), self._first_row(to_image))
         if key is not None:
             if len(self._cache) >= 4096:
                 self._cache.clear()
@@ -344,14 +387,15 @@ class Perceiver:
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
-        nav = self._polar[flat == NAVIGABLE]
-        obstacle = functools.cache(lambda: self._polar[flat == OBSTACLE])  # gathered once, if read at all
+        # Points gathered once, if read at all.
+        nav = functools.cache(lambda: self._polar[flat == NAVIGABLE])
+        obstacle = functools.cache(lambda: self._polar[flat == OBSTACLE])
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
         perception = Perception(
             vision_image=vision,
-            nav_dists=nav.real.copy(), nav_angles=nav.imag.copy(),
+            nav_dists=lambda: nav().real.copy(), nav_angles=lambda: nav().imag.copy(),
             obs_dists=lambda: obstacle().real.copy(), obs_angles=lambda: obstacle().imag.copy(),
-            labels=labels,
+            labels=labels, grid=self.grid,
         )
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rover.config import MappingConfig, PerceptionConfig
+from rover.config import DecisionConfig, MappingConfig, PerceptionConfig
+from rover.decision import LANE_RANGE, LANE_STEP, lane_slice_count, lane_slices, ring_bin_count, ring_bins
 from rover.perception import (
     NAVIGABLE, OBSTACLE, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh, destination_points,
     ground_to_image, image_to_ground, rover_to_world, to_polar, top_down_to_ground, world_to_rover,
@@ -303,3 +304,23 @@ def test_first_row_is_the_topmost_row_the_top_down_view_samples(pitch, roll):
     sampled = in_front & (u >= 0) & (u <= 319) & (v >= 0) & (v <= 159)
     assert sampled.any()
     assert v[sampled].min() - 2 <= first_row <= v[sampled].min()
+
+
+def test_nav_histograms_from_the_grid_count_exactly_the_gathered_points(dataset_dir):
+    """The decision beams' counts from the per-pixel tables equal binning nav_dists / nav_angles themselves."""
+    decision = DecisionConfig()
+    perceiver = Perceiver(CONFIG)
+    questions = [(ring_bins, (decision.near_range, decision.ring_depth, math.radians(decision.bin_width)),
+                  ring_bin_count(math.radians(decision.bin_width))),
+                 (ring_bins, (5.0, 2.0, math.radians(3.0)), ring_bin_count(math.radians(3.0))),
+                 (lane_slices, (decision.corridor_half_width, LANE_STEP, LANE_RANGE),
+                  lane_slice_count(LANE_STEP, LANE_RANGE)),
+                 (lane_slices, (0.3, 0.25, 8.0), lane_slice_count(0.25, 8.0))]
+    for path in sorted((dataset_dir / "IMG").iterdir())[::25]:
+        perception = perceiver.perceive(load_rgb(path), Pose(100.0, 100.0, 30.0, 0.4, 359.3))
+        gathered = dataclasses.replace(perception, grid=None)
+        assert perception.nav_dists.size > 1000
+        for binner, args, length in questions:
+            counts = perception.nav_histogram(binner, args, length)
+            assert counts.sum() > 0
+            assert np.array_equal(counts, gathered.nav_histogram(binner, args, length))
