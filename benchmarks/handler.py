@@ -187,10 +187,10 @@ def stage_breakdown(config: Config, payloads: list[dict], truth: np.ndarray) -> 
         marks.append(time.perf_counter())
         decision.decide(state, telemetry, perception, config.decision, 0.0)
         marks.append(time.perf_counter())
-        image = state.worldmap.image()
+        image, navigable = state.worldmap.image_with_navigable()
         marks.append(time.perf_counter())
         insets.render(image, perception.vision_image, mission_time=1.0, detections=state.rocks_located,
-                      samples=SAMPLES)
+                      samples=SAMPLES, navigable=navigable)
         marks.append(time.perf_counter())
         for (name, times), start, end in zip(steps.items(), marks, marks[1:]):
             times.append(end - start)

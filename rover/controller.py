@@ -140,9 +140,10 @@ class Controller:
         command = guard_pickup(command, telemetry)
         if not state.sample_positions:
             state.sample_positions = tuple(zip(telemetry.samples_x, telemetry.samples_y))
+        worldmap_image, navigable = state.worldmap.image_with_navigable()
         inset1, inset2 = self.insets.render(
-            state.worldmap.image(), perception.vision_image, mission_time=now,
-            detections=state.rocks_located, samples=state.sample_positions, collected=state.samples_collected)
+            worldmap_image, perception.vision_image, mission_time=now, detections=state.rocks_located,
+            samples=state.sample_positions, collected=state.samples_collected, navigable=navigable)
         return encode_command(command, inset1, inset2, culture=telemetry.culture)
 
 

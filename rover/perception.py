@@ -562,6 +562,11 @@ class WorldMap:
         the channel's maximum), so :func:`rover.supporting_functions.navigable_cells` on this
         image gives exactly :meth:`navigable_mask`.
         """
+        return self.image_with_navigable()[0]
+
+    def image_with_navigable(self) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`image`, its navigable channel): nonzero exactly on the navigable cells, so the
+        metrics need not derive them from the image again."""
         obs, rock, nav = self._planes
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
         masks = (cv2.bitwise_not(nav_wins), cv2.compare(rock, 0.0, cv2.CMP_GT),
@@ -570,4 +575,4 @@ class WorldMap:
         for values, mask, top in zip((obs, rock, nav), masks, self._planes.reshape(3, -1).max(axis=1).tolist()):
             scaled = cv2.convertScaleAbs(values, alpha=254.0 / top if top > 0 else 0.0, beta=1.0)
             channels.append(cv2.bitwise_and(scaled, mask))
-        return cv2.merge(channels)
+        return cv2.merge(channels), channels[2]

@@ -124,11 +124,15 @@ class InsetRenderer:
         self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
         self._lines: dict[str, np.ndarray] = {}
 
-    def metrics(self, worldmap_image: np.ndarray) -> MapMetrics | None:
-        """Mapped and fidelity of ``worldmap_image`` (as :func:`map_metrics`); None without ground truth."""
+    def metrics(self, worldmap_image: np.ndarray, navigable: np.ndarray | None = None) -> MapMetrics | None:
+        """Mapped and fidelity of ``worldmap_image`` (as :func:`map_metrics`); None without ground truth.
+
+        ``navigable``, if given, is uint8 and nonzero exactly on the image's navigable cells, as
+        :meth:`rover.perception.WorldMap.image_with_navigable` returns it.
+        """
         if self.truth is None:
             return None
-        found = _navigable_u8(worldmap_image)
+        found = _navigable_u8(worldmap_image) if navigable is None else navigable
         good = cv2.countNonZero(cv2.bitwise_and(found, self._truth_u8))
         total = cv2.countNonZero(found)
         return MapMetrics(mapped_pct=100.0 * good / max(self._truth_cells, 1),
@@ -167,14 +171,15 @@ class InsetRenderer:
 
     def render(self, worldmap_image: np.ndarray, vision_image: np.ndarray, *, mission_time: float = 0.0,
                detections: Iterable[tuple[float, float]] = (), samples: Sequence[tuple[float, float]] = (),
-               collected: int = 0) -> tuple[str, str]:
+               collected: int = 0, navigable: np.ndarray | None = None) -> tuple[str, str]:
         """The two insets as base64 JPEG: the annotated world map and the vision image.
 
         ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
-        fidelity and mapped are shown only with a ground truth.
+        fidelity and mapped are shown only with a ground truth; ``navigable`` as for :meth:`metrics`.
         """
         located_mask = located_samples(detections, samples)
-        inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=self.metrics(worldmap_image),
+        metrics = self.metrics(worldmap_image, navigable)
+        inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=metrics,
                              located=int(located_mask.sum()), collected=collected, samples=samples,
                              located_mask=located_mask)
         return encode_jpeg_b64(inset1), encode_jpeg_b64(inset_image2(vision_image))

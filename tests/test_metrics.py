@@ -8,8 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
+from rover.perception import WorldMap
 from rover.supporting_functions import (
-    create_output_images, inset_image1, inset_image2, located_samples, map_metrics, navigable_cells, rocks_located,
+    InsetRenderer, create_output_images, inset_image1, inset_image2, located_samples, map_metrics, navigable_cells,
+    rocks_located,
 )
 
 
@@ -97,3 +99,19 @@ def test_create_output_images_are_jpeg_of_the_right_size():
 def test_inset2_converts_to_uint8():
     assert inset_image2(np.full((2, 2, 3), 300.0)).dtype == np.uint8
     assert inset_image2(np.full((2, 2, 3), 300.0)).max() == 255
+
+
+def test_renderer_given_the_maps_navigable_channel_draws_the_same_insets():
+    """Metrics from WorldMap.image_with_navigable's channel are the ones derived from the image itself."""
+    rng = np.random.default_rng(3)
+    world = WorldMap(200)
+    world.evidence[..., 0] = rng.choice([0.0, 0.2, 1.0, 4.0], size=(200, 200))
+    world.evidence[..., 2] = rng.choice([0.0, 0.2, 1.0, 4.0], size=(200, 200))
+    truth = (rng.random((200, 200)) < 0.4).astype(np.uint8) * 255
+    image, navigable = world.image_with_navigable()
+    renderer = InsetRenderer(truth)
+    derived = renderer.metrics(image)
+    assert 0 < derived.mapped_pct < 100 and 0 < derived.fidelity_pct < 100
+    assert renderer.metrics(image, navigable) == derived
+    vision = np.zeros((160, 320, 3), np.uint8)
+    assert renderer.render(image, vision, navigable=navigable) == renderer.render(image, vision)

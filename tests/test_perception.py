@@ -265,6 +265,8 @@ def test_world_map_image_matches_masks_on_random_evidence():
     assert image.dtype == np.uint8 and image.shape == (50, 50, 3)
     assert np.array_equal(navigable_cells(image), world.navigable_mask())
     assert np.array_equal(image[..., 0] > 0, world.obstacle_mask())
+    same_image, navigable = world.image_with_navigable()
+    assert np.array_equal(same_image, image) and np.array_equal(navigable > 0, world.navigable_mask())
 
 
 def test_rock_sightings_merge():
