@@ -9,6 +9,7 @@ crosses the socket therefore goes through this module.
 from __future__ import annotations
 
 import binascii
+import functools
 import math
 import numbers
 import re
@@ -188,15 +189,22 @@ def _number_list(data: dict, name: str) -> tuple[float, ...]:
     raw = data.get(name)
     if not isinstance(raw, str):
         raise TelemetryError(name, "missing" if raw is None else f"expected a string, got {type(raw).__name__}")
+    try:
+        return _parse_number_list(raw)
+    except ValueError as exc:
+        raise TelemetryError(name, str(exc)) from None
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_number_list(raw: str) -> tuple[float, ...]:
+    """';'-separated numbers; ValueError naming the problem. Cached: the sample positions arrive
+    unchanged in every telemetry until a sample is picked up (12 numbers, 15 us a frame)."""
     if not raw.strip():
         return ()
     parts = raw.split(";")
     if len(parts) > 1000:
-        raise TelemetryError(name, "too many entries")
-    try:
-        return tuple(parse_number(p) for p in parts)
-    except ValueError as exc:
-        raise TelemetryError(name, str(exc)) from None
+        raise ValueError("too many entries")
+    return tuple(parse_number(p) for p in parts)
 
 
 def position_culture(position: str) -> str:

@@ -104,6 +104,18 @@ def test_empty_sample_lists(payload):
     assert telemetry.samples_x == () and telemetry.samples_y == () and telemetry.sample_count == 0
 
 
+def test_sample_lists_follow_every_change_of_the_field(payload):
+    """Parsed sample lists are cached by their text: a changed text is parsed anew, a bad one fails every time."""
+    first = parse_telemetry(payload | {"samples_x": "97.44;104.56", "samples_y": "74.65;80.78", "sample_count": "2"})
+    picked = parse_telemetry(payload | {"samples_x": "104.56", "samples_y": "80.78", "sample_count": "1"})
+    again = parse_telemetry(payload | {"samples_x": "97.44;104.56", "samples_y": "74.65;80.78", "sample_count": "2"})
+    assert first.samples_x == again.samples_x == (97.44, 104.56) and picked.samples_x == (104.56,)
+    assert first.samples_y == again.samples_y == (74.65, 80.78) and picked.samples_y == (80.78,)
+    for _ in range(2):
+        with pytest.raises(TelemetryError, match="samples_y"):
+            parse_telemetry(payload | {"samples_y": "74.65;x"})
+
+
 def _truncated_jpeg(payload):
     raw = base64.b64decode(payload["image"])
     return base64.b64encode(raw[: len(raw) // 2]).decode()
