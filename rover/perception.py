@@ -51,24 +51,29 @@ def _empty_cells() -> np.ndarray:
     return np.empty(0, np.int64)
 
 
-class _OnFirstRead:
-    """A dataclass field that may be given a zero-argument function instead of its value;
-    the function runs when the field is first read, and its result is kept.
+class _Points:
+    """A point-array field of :class:`Perception`: given, or left out to be gathered from the
+    labels and their grid when first read (the class's top-down pixels' distances or angles).
 
-    The Perceiver hands the point arrays over this way: the decision step counts navigable
-    points through :meth:`Perception.nav_histogram` and never reads the obstacle points, so
-    driving does not pay for gathering some 30 000 points every frame.
+    The decision step counts navigable points through :meth:`Perception.nav_histogram` and never
+    reads the obstacle points, so driving does not pay for gathering some 30 000 points a frame.
     """
 
+    def __init__(self, code: int, polar: str):
+        self._code, self._polar = code, polar  # class code; "dists" or "angles" of the PixelGrid
+
     def __set_name__(self, owner, name: str) -> None:
-        self._slot = "_" + name
+        self._name, self._slot = name, "_" + name
 
     def __get__(self, obj, owner=None):
         if obj is None:
-            raise AttributeError(self._slot)  # no class-level default: the field stays required
+            return None  # the dataclass default: gather on first read
         value = obj.__dict__[self._slot]
-        if callable(value):
-            value = obj.__dict__[self._slot] = value()
+        if value is None:
+            if obj.grid is None or obj.labels is None:
+                raise AttributeError(f"{self._name} was not given and there are no labels to gather it from")
+            value = getattr(obj.grid, self._polar)[obj.labels.reshape(-1) == self._code]
+            obj.__dict__[self._slot] = value
         return value
 
     def __set__(self, obj, value) -> None:
@@ -85,10 +90,10 @@ class Perception:
     """
 
     vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
-    nav_dists: np.ndarray = _OnFirstRead()  # [m] navigable ground points
-    nav_angles: np.ndarray = _OnFirstRead()  # [rad]
-    obs_dists: np.ndarray = _OnFirstRead()  # [m] obstacle points (in view, neither terrain nor rock)
-    obs_angles: np.ndarray = _OnFirstRead()  # [rad]
+    nav_dists: np.ndarray = _Points(NAVIGABLE, "dists")  # [m] navigable ground points
+    nav_angles: np.ndarray = _Points(NAVIGABLE, "angles")  # [rad]
+    obs_dists: np.ndarray = _Points(OBSTACLE, "dists")  # [m] obstacle points (in view, neither terrain nor rock)
+    obs_angles: np.ndarray = _Points(OBSTACLE, "angles")  # [rad]
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
@@ -313,9 +318,7 @@ class Perceiver:
         forward = self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]
         left = self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]
         dists, angles = to_polar(forward, left)
-        # Per top-down pixel, distance + 1j·angle as float32 pairs: one boolean gather fetches both.
-        self._polar = (dists.astype(np.float32) + 1j * angles.astype(np.float32)).ravel().astype(np.complex64)
-        self.grid = PixelGrid(self._polar.real.copy(), self._polar.imag.copy())
+        self.grid = PixelGrid(dists.astype(np.float32).ravel(), angles.astype(np.float32).ravel())
         # The mapping lattice: every map_stride-th top-down pixel within map_range, as flat
         # top-down indices and their rover-frame forward + 1j·left [m] (so that a complex
         # multiply by the heading rotates them into the world frame).
@@ -387,16 +390,8 @@ class Perceiver:
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
-        # Points gathered once, if read at all.
-        nav = functools.cache(lambda: self._polar[flat == NAVIGABLE])
-        obstacle = functools.cache(lambda: self._polar[flat == OBSTACLE])
         vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
-        perception = Perception(
-            vision_image=vision,
-            nav_dists=lambda: nav().real.copy(), nav_angles=lambda: nav().imag.copy(),
-            obs_dists=lambda: obstacle().real.copy(), obs_angles=lambda: obstacle().imag.copy(),
-            labels=labels, grid=self.grid,
-        )
+        perception = Perception(vision_image=vision, labels=labels, grid=self.grid)
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True

@@ -163,19 +163,20 @@ def test_perceive_outputs_on_a_real_frame(dataset_dir):
     assert perception.obs_dists.min() > CONFIG.camera_forward
 
 
-def test_obstacle_points_may_be_handed_over_as_a_function_run_on_first_read():
-    calls = []
-
-    def gather():
-        calls.append(1)
-        return np.arange(3.0)
-
-    empty = np.empty(0)
-    perception = Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, gather, empty)
-    assert not calls
-    assert perception.obs_dists.tolist() == [0.0, 1.0, 2.0] and perception.obs_dists.size == 3
-    assert len(calls) == 1  # kept after the first read
-    assert perception.obs_angles is empty
+def test_points_left_out_are_gathered_from_the_labels_once_on_first_read():
+    perceiver = Perceiver(CONFIG)
+    labels = np.zeros((160, 320), np.uint8)
+    labels[100:110, 150:170] = NAVIGABLE
+    labels[50:52, 10:13] = OBSTACLE
+    given = np.arange(3.0)
+    perception = Perception(np.zeros((160, 320, 3), np.uint8), nav_angles=given, labels=labels, grid=perceiver.grid)
+    assert "_obs_dists" in perception.__dict__ and perception.__dict__["_obs_dists"] is None  # not gathered yet
+    expected = perceiver.grid.dists[labels.ravel() == OBSTACLE]
+    assert expected.size == 6 and np.array_equal(perception.obs_dists, expected)
+    assert perception.obs_dists is perception.obs_dists  # kept after the first read
+    assert perception.nav_dists.size == 200 and perception.nav_angles is given
+    with pytest.raises(AttributeError, match="obs_angles"):
+        _ = Perception(np.zeros((160, 320, 3), np.uint8)).obs_angles
 
 
 @pytest.mark.parametrize("x, y, yaw", [(0.5, 0.5, 45.0), (199.5, 0.5, 135.0), (0.5, 199.5, 315.0), (100.0, 100.0, 200.0),
