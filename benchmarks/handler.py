@@ -171,7 +171,7 @@ def timed_both(function, *args) -> tuple[float, float]:
 def stage_breakdown(config: Config, payloads: list[dict], truth: np.ndarray) -> dict[str, float]:
     """Median [ms] of each step of our handler, run the way Controller._drive runs them."""
     perceiver = Perceiver(config.perception, config.mapping)
-    insets = InsetRenderer(truth)
+    insets = InsetRenderer(truth, prerender_metrics=True)
     state = RoverState.fresh(config.mapping.world_size, config.mapping)
     steps: dict[str, list[float]] = {name: [] for name in
                                      ("parse + decode", "perception", "map add", "decision", "map image", "insets")}

@@ -30,7 +30,7 @@ class Controller:
         self.ground_truth = ground_truth
         self.clock = clock
         self.perceiver = Perceiver(config.perception, config.mapping)
-        self.insets = supporting_functions.InsetRenderer(ground_truth)
+        self.insets = supporting_functions.InsetRenderer(ground_truth, prerender_metrics=True)
         self.state = RoverState.fresh(config.mapping.world_size, config.mapping)
         self.bad_telemetry = 0
         self.culture = "en"  # the simulator's number culture, from the last good telemetry

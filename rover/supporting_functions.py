@@ -15,6 +15,7 @@ Images are uint8 RGB throughout (OpenCV 5's putText refuses float images).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
@@ -26,7 +27,6 @@ import simplejpeg
 
 LOCATED_RADIUS = 3.0  # [m] a detection this close to a sample locates it (strictly closer, as the starter)
 _FONT = cv2.FONT_HERSHEY_COMPLEX
-_WHITE = (255, 255, 255)
 _LINE_HEIGHT, _LINE_BASELINE = 15, 10  # [px] text line pitch and baseline within a line, as the starter
 
 
@@ -113,16 +113,26 @@ class InsetRenderer:
 
     The ground truth's green layer and cell count are computed once; each distinct text line is
     rendered once and then stamped, since putText is the slowest step of drawing a frame's inset.
+    With ``prerender_metrics`` every possible Mapped and Fidelity line (0.0 to 100.0%, 2002 of
+    them, 17 ms, 6 MB) is rendered up front: during a mission they change every frame or two, and
+    a putText on the frame's cold caches costs some 40 us.
     """
 
     _MAX_CACHED_LINES = 512
 
-    def __init__(self, ground_truth: np.ndarray | None = None, truth_weight: float = 0.5):
+    def __init__(self, ground_truth: np.ndarray | None = None, truth_weight: float = 0.5, *,
+                 prerender_metrics: bool = False):
         self.truth = None if ground_truth is None else truth_mask(ground_truth)
         self._truth_cells = 0 if self.truth is None else int(np.count_nonzero(self.truth))
         self._layer = None if self.truth is None else _truth_layer(self.truth, truth_weight)
         self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
         self._lines: dict[str, np.ndarray] = {}
+        self._metric_lines: dict[str, np.ndarray] = {}
+        if prerender_metrics and self.truth is not None:
+            width = self.truth.shape[1]
+            for label, tenths in itertools.product(("Mapped", "Fidelity"), range(1001)):
+                text = _metric_line(label, tenths / 10)
+                self._metric_lines[text] = _line_raster(text, width)
 
     def metrics(self, worldmap_image: np.ndarray, navigable: np.ndarray | None = None) -> MapMetrics | None:
         """Mapped and fidelity of ``worldmap_image`` (as :func:`map_metrics`); None without ground truth.
@@ -152,7 +162,7 @@ class InsetRenderer:
                 plot[max(row - 2, 0):row + 2, max(col - 2, 0):col + 2] = 255
         lines = [f"Time: {mission_time:.1f} s"]
         if metrics is not None:
-            lines += [f"Mapped: {metrics.mapped_pct:.1f}%", f"Fidelity: {metrics.fidelity_pct:.1f}%"]
+            lines += [_metric_line("Mapped", metrics.mapped_pct), _metric_line("Fidelity", metrics.fidelity_pct)]
         lines += ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
         for i, text in enumerate(lines):
             strip = plot[_LINE_HEIGHT * i:_LINE_HEIGHT * (i + 1)]
@@ -160,13 +170,14 @@ class InsetRenderer:
         return plot
 
     def _line_mask(self, text: str, width: int) -> np.ndarray:
+        mask = self._metric_lines.get(text)
+        if mask is not None and mask.shape[1] == width:
+            return mask
         mask = self._lines.get(text)
         if mask is None or mask.shape[1] != width:
-            canvas = np.zeros((_LINE_HEIGHT, width, 3), np.uint8)
-            cv2.putText(canvas, text, (0, _LINE_BASELINE), _FONT, 0.4, _WHITE, 1)
             if len(self._lines) >= self._MAX_CACHED_LINES:
                 self._lines.clear()
-            mask = self._lines[text] = canvas
+            mask = self._lines[text] = _line_raster(text, width)
         return mask
 
     def render(self, worldmap_image: np.ndarray, vision_image: np.ndarray, *, mission_time: float = 0.0,
@@ -183,6 +194,17 @@ class InsetRenderer:
                              located=int(located_mask.sum()), collected=collected, samples=samples,
                              located_mask=located_mask)
         return encode_jpeg_b64(inset1), encode_jpeg_b64(inset_image2(vision_image))
+
+
+def _metric_line(label: str, percent: float) -> str:
+    return f"{label}: {percent:.1f}%"
+
+
+def _line_raster(text: str, width: int) -> np.ndarray:
+    """One inset text line as a (line height, width, 1) uint8 mask, 255 where putText draws (it draws white)."""
+    canvas = np.zeros((_LINE_HEIGHT, width, 1), np.uint8)
+    cv2.putText(canvas, text, (0, _LINE_BASELINE), _FONT, 0.4, 255, 1)
+    return canvas
 
 
 def inset_image1(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None, **kwargs) -> np.ndarray:

@@ -115,3 +115,22 @@ def test_renderer_given_the_maps_navigable_channel_draws_the_same_insets():
     assert renderer.metrics(image, navigable) == derived
     vision = np.zeros((160, 320, 3), np.uint8)
     assert renderer.render(image, vision, navigable=navigable) == renderer.render(image, vision)
+
+
+def test_prerendered_metric_lines_are_the_lines_putText_draws():
+    """Every prerendered Mapped / Fidelity line equals a fresh rendering, and insets drawn with them are the same."""
+    truth = np.zeros((200, 200), np.uint8)
+    truth[50:150, 50:150] = 255
+    prerendered, plain = InsetRenderer(truth, prerender_metrics=True), InsetRenderer(truth)
+    assert len(prerendered._metric_lines) == 2002
+    for text, mask in prerendered._metric_lines.items():
+        canvas = np.zeros((15, 200, 3), np.uint8)
+        cv2.putText(canvas, text, (0, 10), cv2.FONT_HERSHEY_COMPLEX, 0.4, (255, 255, 255), 1)
+        assert np.array_equal(np.repeat(mask, 3, axis=2), canvas), text
+    world = WorldMap(200)
+    world.evidence[60:90, 60:120, 2] = 1.0
+    world.evidence[100:110, 60:70, 0] = 1.0
+    image = world.image()
+    for mission_time in (0.0, 12.3, 456.7):
+        assert np.array_equal(prerendered.inset1(image, mission_time=mission_time, metrics=prerendered.metrics(image)),
+                              plain.inset1(image, mission_time=mission_time, metrics=plain.metrics(image)))
