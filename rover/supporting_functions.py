@@ -114,7 +114,7 @@ class InsetRenderer:
     The ground truth's green layer and cell count are computed once; each distinct text line is
     rendered once and then stamped, since putText is the slowest step of drawing a frame's inset.
     With ``prerender_metrics`` every possible Mapped and Fidelity line (0.0 to 100.0%, 2002 of
-    them, 17 ms, 6 MB) is rendered up front: during a mission they change every frame or two, and
+    them, 30 ms, 7 MB) is rendered up front: during a mission they change every frame or two, and
     a putText on the frame's cold caches costs some 40 us.
     """
 
@@ -126,13 +126,13 @@ class InsetRenderer:
         self._truth_cells = 0 if self.truth is None else int(np.count_nonzero(self.truth))
         self._layer = None if self.truth is None else _truth_layer(self.truth, truth_weight)
         self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
-        self._lines: dict[str, np.ndarray] = {}
-        self._metric_lines: dict[str, np.ndarray] = {}
+        self._lines: dict[tuple[str, int], np.ndarray] = {}  # (text, inset width) -> _line_raster
+        self._metric_lines: dict[tuple[str, int], np.ndarray] = {}
         if prerender_metrics and self.truth is not None:
             width = self.truth.shape[1]
             for label, tenths in itertools.product(("Mapped", "Fidelity"), range(1001)):
                 text = _metric_line(label, tenths / 10)
-                self._metric_lines[text] = _line_raster(text, width)
+                self._metric_lines[text, width] = _line_raster(text, width)
 
     def metrics(self, worldmap_image: np.ndarray, navigable: np.ndarray | None = None) -> MapMetrics | None:
         """Mapped and fidelity of ``worldmap_image`` (as :func:`map_metrics`); None without ground truth.
@@ -165,19 +165,20 @@ class InsetRenderer:
             lines += [_metric_line("Mapped", metrics.mapped_pct), _metric_line("Fidelity", metrics.fidelity_pct)]
         lines += ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
         for i, text in enumerate(lines):
-            strip = plot[_LINE_HEIGHT * i:_LINE_HEIGHT * (i + 1)]
-            np.bitwise_or(strip, self._line_mask(text, plot.shape[1])[:len(strip)], out=strip)
+            mask = self._line_mask(text, plot.shape[1])
+            strip = plot[_LINE_HEIGHT * i:_LINE_HEIGHT * (i + 1), :mask.shape[1]]
+            np.bitwise_or(strip, mask[:len(strip)], out=strip)
         return plot
 
     def _line_mask(self, text: str, width: int) -> np.ndarray:
-        mask = self._metric_lines.get(text)
-        if mask is not None and mask.shape[1] == width:
-            return mask
-        mask = self._lines.get(text)
-        if mask is None or mask.shape[1] != width:
+        key = (text, width)
+        mask = self._metric_lines.get(key)
+        if mask is None:
+            mask = self._lines.get(key)
+        if mask is None:
             if len(self._lines) >= self._MAX_CACHED_LINES:
                 self._lines.clear()
-            mask = self._lines[text] = _line_raster(text, width)
+            mask = self._lines[key] = _line_raster(text, width)
         return mask
 
     def render(self, worldmap_image: np.ndarray, vision_image: np.ndarray, *, mission_time: float = 0.0,
@@ -201,10 +202,11 @@ def _metric_line(label: str, percent: float) -> str:
 
 
 def _line_raster(text: str, width: int) -> np.ndarray:
-    """One inset text line as a (line height, width, 1) uint8 mask, 255 where putText draws (it draws white)."""
-    canvas = np.zeros((_LINE_HEIGHT, width, 1), np.uint8)
-    cv2.putText(canvas, text, (0, _LINE_BASELINE), _FONT, 0.4, 255, 1)
-    return canvas
+    """One inset text line as drawn in white on black, its columns cut after the last one drawn on."""
+    canvas = np.zeros((_LINE_HEIGHT, width, 3), np.uint8)
+    cv2.putText(canvas, text, (0, _LINE_BASELINE), _FONT, 0.4, (255, 255, 255), 1)
+    x, _, w, _ = cv2.boundingRect(cv2.extractChannel(canvas, 0))
+    return canvas[:, :x + w].copy()
 
 
 def inset_image1(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None, **kwargs) -> np.ndarray:

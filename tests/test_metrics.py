@@ -123,10 +123,11 @@ def test_prerendered_metric_lines_are_the_lines_putText_draws():
     truth[50:150, 50:150] = 255
     prerendered, plain = InsetRenderer(truth, prerender_metrics=True), InsetRenderer(truth)
     assert len(prerendered._metric_lines) == 2002
-    for text, mask in prerendered._metric_lines.items():
-        canvas = np.zeros((15, 200, 3), np.uint8)
+    for (text, width), mask in prerendered._metric_lines.items():
+        canvas = np.zeros((15, width, 3), np.uint8)
         cv2.putText(canvas, text, (0, 10), cv2.FONT_HERSHEY_COMPLEX, 0.4, (255, 255, 255), 1)
-        assert np.array_equal(np.repeat(mask, 3, axis=2), canvas), text
+        assert width == 200 and 60 < mask.shape[1] < 100 and np.array_equal(canvas[:, :mask.shape[1]], mask), text
+        assert not canvas[:, mask.shape[1]:].any(), text
     world = WorldMap(200)
     world.evidence[60:90, 60:120, 2] = 1.0
     world.evidence[100:110, 60:70, 0] = 1.0
