@@ -34,6 +34,7 @@ TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down vi
 
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
+_VISION_CODES = (float(OBSTACLE), float(ROCK), float(NAVIGABLE), 0.0)  # vision_image's channels, in order
 
 
 @dataclass(frozen=True)
@@ -390,7 +391,8 @@ class Perceiver:
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
-        vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
+        # Each channel of the labels against its class code: two calls instead of three compares and a merge.
+        vision = cv2.compare(cv2.cvtColor(labels, cv2.COLOR_GRAY2RGB), _VISION_CODES, cv2.CMP_EQ)
         perception = Perception(vision_image=vision, labels=labels, grid=self.grid)
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
