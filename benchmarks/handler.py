@@ -171,7 +171,7 @@ def timed_both(function, *args) -> tuple[float, float]:
 def stage_breakdown(config: Config, payloads: list[dict], truth: np.ndarray) -> dict[str, float]:
     """Median [ms] of each step of our handler, run the way Controller._drive runs them."""
     perceiver = Perceiver(config.perception, config.mapping)
-    insets = InsetRenderer(truth)
+    insets = InsetRenderer(truth, prerender_metrics=True)
     state = RoverState.fresh(config.mapping.world_size, config.mapping)
     steps: dict[str, list[float]] = {name: [] for name in
                                      ("parse + decode", "perception", "map add", "decision", "map image", "insets")}
@@ -187,10 +187,10 @@ def stage_breakdown(config: Config, payloads: list[dict], truth: np.ndarray) -> 
         marks.append(time.perf_counter())
         decision.decide(state, telemetry, perception, config.decision, 0.0)
         marks.append(time.perf_counter())
-        image = state.worldmap.image()
+        image, navigable = state.worldmap.image_with_navigable()
         marks.append(time.perf_counter())
         insets.render(image, perception.vision_image, mission_time=1.0, detections=state.rocks_located,
-                      samples=SAMPLES)
+                      samples=SAMPLES, navigable=navigable)
         marks.append(time.perf_counter())
         for (name, times), start, end in zip(steps.items(), marks, marks[1:]):
             times.append(end - start)

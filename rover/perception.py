@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -33,6 +34,7 @@ TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down vi
 
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
+_VISION_CODES = (float(OBSTACLE), float(ROCK), float(NAVIGABLE), 0.0)  # vision_image's channels, in order
 
 
 @dataclass(frozen=True)
@@ -50,23 +52,29 @@ def _empty_cells() -> np.ndarray:
     return np.empty(0, np.int64)
 
 
-class _OnFirstRead:
-    """A dataclass field that may be given a zero-argument function instead of its value;
-    the function runs when the field is first read, and its result is kept.
+class _Points:
+    """A point-array field of :class:`Perception`: given, or left out to be gathered from the
+    labels and their grid when first read (the class's top-down pixels' distances or angles).
 
-    The Perceiver hands the obstacle points over this way: the decision step never reads
-    them, so driving does not pay for gathering some 20 000 of them every frame.
+    The decision step counts navigable points through :meth:`Perception.nav_histogram` and never
+    reads the obstacle points, so driving does not pay for gathering some 30 000 points a frame.
     """
 
+    def __init__(self, code: int, polar: str):
+        self._code, self._polar = code, polar  # class code; "dists" or "angles" of the PixelGrid
+
     def __set_name__(self, owner, name: str) -> None:
-        self._slot = "_" + name
+        self._name, self._slot = name, "_" + name
 
     def __get__(self, obj, owner=None):
         if obj is None:
-            raise AttributeError(self._slot)  # no class-level default: the field stays required
+            return None  # the dataclass default: gather on first read
         value = obj.__dict__[self._slot]
-        if callable(value):
-            value = obj.__dict__[self._slot] = value()
+        if value is None:
+            if obj.grid is None or obj.labels is None:
+                raise AttributeError(f"{self._name} was not given and there are no labels to gather it from")
+            value = getattr(obj.grid, self._polar)[obj.labels.reshape(-1) == self._code]
+            obj.__dict__[self._slot] = value
         return value
 
     def __set__(self, obj, value) -> None:
@@ -83,10 +91,10 @@ class Perception:
     """
 
     vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
-    nav_dists: np.ndarray  # [m] navigable ground points
-    nav_angles: np.ndarray  # [rad]
-    obs_dists: np.ndarray = _OnFirstRead()  # [m] obstacle points (in view, neither terrain nor rock)
-    obs_angles: np.ndarray = _OnFirstRead()  # [rad]
+    nav_dists: np.ndarray = _Points(NAVIGABLE, "dists")  # [m] navigable ground points
+    nav_angles: np.ndarray = _Points(NAVIGABLE, "angles")  # [rad]
+    obs_dists: np.ndarray = _Points(OBSTACLE, "dists")  # [m] obstacle points (in view, neither terrain nor rock)
+    obs_angles: np.ndarray = _Points(OBSTACLE, "angles")  # [rad]
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
@@ -95,6 +103,43 @@ class Perception:
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
     origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
     labels: np.ndarray | None = field(default=None, repr=False)  # (160, 320) uint8 top-down class codes
+    grid: "PixelGrid | None" = field(default=None, repr=False)  # the polar coordinates of the labels' pixels
+
+    def nav_histogram(self, binner: Callable[..., np.ndarray], args: tuple, length: int) -> np.ndarray:
+        """Navigable points per bin, where ``binner(dists, angles, *args)`` gives each point's bin in
+        [0, length) or -1 for none (a pure function of a point's distance and angle).
+
+        With the labels and their grid, the bins are the grid's, computed once per (binner, args):
+        the same counts as binning :attr:`nav_dists` and :attr:`nav_angles`, without gathering them.
+        """
+        if self.grid is None or self.labels is None:
+            bins = binner(self.nav_dists, self.nav_angles, *args)
+            return np.bincount(bins[bins >= 0], minlength=length)
+        pixels, bins = self.grid.bins(binner, args)
+        return np.bincount(bins[self.labels.reshape(-1).take(pixels) == NAVIGABLE], minlength=length)
+
+
+class PixelGrid:
+    """Distance [m] and angle [rad] of every top-down pixel (flat float32, the values the point arrays
+    hold), and per question asked of them the pixels that fall in a bin, with their bins."""
+
+    _MAX_TABLES = 64
+
+    def __init__(self, dists: np.ndarray, angles: np.ndarray):
+        self.dists, self.angles = dists, angles
+        self._tables: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def bins(self, binner: Callable[..., np.ndarray], args: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """(flat indices of the pixels ``binner`` puts in a bin, their bins)."""
+        key = (binner, args)
+        table = self._tables.get(key)
+        if table is None:
+            bins = binner(self.dists, self.angles, *args)
+            pixels = np.flatnonzero(bins >= 0)
+            if len(self._tables) >= self._MAX_TABLES:
+                self._tables.clear()
+            table = self._tables[key] = (pixels, bins[pixels])
+        return table
 
 
 def color_thresh(image: np.ndarray, low, high) -> np.ndarray:
@@ -109,12 +154,18 @@ def signed_angle(degrees: float) -> float:
 
 def camera_rotation(pitch_deg: float, roll_deg: float) -> np.ndarray:
     """Level-from-body rotation for Unity pitch/roll in degrees (0..360 accepted), sim-facts §9."""
+    return np.array(_rotation_rows(pitch_deg, roll_deg))
+
+
+def _rotation_rows(pitch_deg: float, roll_deg: float) -> tuple[tuple[float, float, float], ...]:
+    """:func:`camera_rotation` as plain floats: the rotation about +Y by pitch times the one about +X by -roll.
+
+    Written out, since numpy's per-call cost on 3x3 matrices dominates a homography cache miss.
+    """
     p = math.radians(signed_angle(pitch_deg))
     r = -math.radians(signed_angle(roll_deg))
     cp, sp, cr, sr = math.cos(p), math.sin(p), math.cos(r), math.sin(r)
-    about_y = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    about_x = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return about_y @ about_x
+    return (cp, sp * sr, sp * cr), (0.0, cr, -sr), (-sp, cp * sr, cp * cr)
 
 
 def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -122,15 +173,26 @@ def ground_to_image(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
 
     The ground is the plane origin_below_ground above the rover origin in the level frame;
     the body (and the camera with it) is tilted by the given pitch and roll about the origin.
+    It is projection @ rotation.T @ plane, with plane the translation to the camera (rotation
+    @ mount) and the ground's height below it, and projection the pinhole (u = cx - f·Y/X,
+    v = cy - f·Z/X) of level-frame coordinates.
     """
-    rotation = camera_rotation(pitch_deg, roll_deg)
-    camera = rotation @ np.array([config.camera_forward, 0.0, config.camera_mount_height])
-    plane = np.array([[1.0, 0.0, -camera[0]], [0.0, 1.0, -camera[1]],
-                      [0.0, 0.0, config.origin_below_ground - camera[2]]])
+    return np.array(_ground_to_image_rows(config, pitch_deg, roll_deg))
+
+
+def _ground_to_image_rows(config: PerceptionConfig, pitch_deg: float, roll_deg: float) -> list[list[float]]:
+    """:func:`ground_to_image` in plain floats (a homography cache miss runs on cold caches, where
+    numpy's per-call cost on 3x3 matrices is several times that of the arithmetic)."""
+    rotation = _rotation_rows(pitch_deg, roll_deg)
+    forward, height = config.camera_forward, config.camera_mount_height
+    camera = [row[0] * forward + row[2] * height for row in rotation]
+    depth = config.origin_below_ground - camera[2]
     f = config.focal_px
     cx, cy = (IMAGE_WIDTH - 1) / 2, (IMAGE_HEIGHT - 1) / 2
-    projection = np.array([[cx, -f, 0.0], [cy, 0.0, -f], [1.0, 0.0, 0.0]])
-    return projection @ rotation.T @ plane
+    # rows of projection @ rotation.T: column j of the product is rotation's row j seen by the pinhole
+    view = ([cx * row[0] - f * row[1] for row in rotation], [cy * row[0] - f * row[2] for row in rotation],
+            [row[0] for row in rotation])
+    return [[a, b, c * depth - a * camera[0] - b * camera[1]] for a, b, c in view]
 
 
 def destination_points(config: PerceptionConfig) -> np.ndarray:
@@ -168,13 +230,60 @@ def image_to_ground(config: PerceptionConfig, pitch_deg: float = 0.0, roll_deg: 
     (tilted image -> ground -> level image), so at zero pitch and roll it *is* the calibration;
     otherwise the camera model alone is used.
     """
-    tilted = np.linalg.inv(ground_to_image(config, pitch_deg, roll_deg))
-    if config.geometry == "model":
-        homography = tilted
-    else:
-        level = ground_to_image(config)
-        homography = top_down_to_ground(config) @ calibrated_warp(config) @ level @ tilted
-    return homography / homography[2, 2]
+    return np.array(_image_to_ground_rows(config, pitch_deg, roll_deg))
+
+
+def _image_to_ground_rows(config: PerceptionConfig, pitch_deg: float, roll_deg: float) -> list[list[float]]:
+    """:func:`image_to_ground` in plain floats, as :func:`_ground_to_image_rows`."""
+    homography = _inverse3(_ground_to_image_rows(config, pitch_deg, roll_deg))
+    if config.geometry != "model":
+        homography = _product3(_level_to_calibrated(config), homography)
+    w = homography[2][2]
+    return [[value / w for value in row] for row in homography]
+
+
+def _product3(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """The 3x3 matrix product a @ b in plain floats."""
+    columns = list(zip(*b))
+    return [[row[0] * column[0] + row[1] * column[1] + row[2] * column[2] for column in columns] for row in a]
+
+
+def _inverse3(m: list[list[float]]) -> list[list[float]]:
+    """Inverse of a 3x3 matrix by its adjugate, in plain floats (np.linalg.inv takes some 25 us on cold caches)."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+    scale = 1.0 / (a * co_a + b * co_b + c * co_c)
+    return [[co_a * scale, (c * h - b * i) * scale, (b * f - c * e) * scale],
+            [co_b * scale, (a * i - c * g) * scale, (c * d - a * f) * scale],
+            [co_c * scale, (b * g - a * h) * scale, (a * e - b * d) * scale]]
+
+
+def _clipped_top(polygon: list[tuple[float, float]], right: float, bottom: float) -> float | None:
+    """Smallest y of a convex polygon clipped to [0, right] x [0, bottom] (Sutherland-Hodgman).
+
+    None if nothing is left."""
+    for axis, bound, sign in ((0, 0.0, 1.0), (0, right, -1.0), (1, 0.0, 1.0), (1, bottom, -1.0)):
+        clipped = []
+        previous = polygon[-1]
+        was_inside = sign * (previous[axis] - bound) >= 0.0
+        for point in polygon:
+            inside = sign * (point[axis] - bound) >= 0.0
+            if inside != was_inside:
+                t = (bound - previous[axis]) / (point[axis] - previous[axis])
+                clipped.append((previous[0] + t * (point[0] - previous[0]), previous[1] + t * (point[1] - previous[1])))
+            if inside:
+                clipped.append(point)
+            previous, was_inside = point, inside
+        if len(clipped) < 3:
+            return None
+        polygon = clipped
+    return min(y for _, y in polygon)
+
+
+@functools.lru_cache(maxsize=8)
+def _level_to_calibrated(config: PerceptionConfig) -> list[list[float]]:
+    """Level-frame ground -> image -> calibrated top-down -> ground: the same for every frame of a config."""
+    return (top_down_to_ground(config) @ calibrated_warp(config) @ ground_to_image(config)).tolist()
 
 
 def to_polar(forward: np.ndarray, left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -210,8 +319,7 @@ class Perceiver:
         forward = self._td_to_ground[0, 1] * rows + self._td_to_ground[0, 2]
         left = self._td_to_ground[1, 0] * cols + self._td_to_ground[1, 2]
         dists, angles = to_polar(forward, left)
-        # Per top-down pixel, distance + 1j·angle as float32 pairs: one boolean gather fetches both.
-        self._polar = (dists.astype(np.float32) + 1j * angles.astype(np.float32)).ravel().astype(np.complex64)
+        self.grid = PixelGrid(dists.astype(np.float32).ravel(), angles.astype(np.float32).ravel())
         # The mapping lattice: every map_stride-th top-down pixel within map_range, as flat
         # top-down indices and their rover-frame forward + 1j·left [m] (so that a complex
         # multiply by the heading rotates them into the world frame).
@@ -222,9 +330,11 @@ class Perceiver:
         self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
         # Beyond this distance from every map edge [m], every lattice point lies on the map.
         self._inland = config.map_range + 1.0
-        self._footprint = np.array([[forward.max(), left.max(), 1.0], [forward.max(), left.min(), 1.0],
-                                    [max(forward.min(), config.camera_forward + 0.05), left.max(), 1.0],
-                                    [max(forward.min(), config.camera_forward + 0.05), left.min(), 1.0]])
+        near = max(float(forward.min()), config.camera_forward + 0.05)
+        # The top-down view's ground corners (forward, left) [m], in order around the quadrilateral.
+        far, left_edge, right_edge = float(forward.max()), float(left.max()), float(left.min())
+        self._footprint = ((far, left_edge), (far, right_edge), (near, right_edge), (near, left_edge))
+        self._td_to_ground_rows = self._td_to_ground.tolist()
         self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}
 
     def homographies(self, pose: Pose) -> tuple[np.ndarray, np.ndarray, int]:
@@ -240,25 +350,26 @@ class Perceiver:
             return cached
         if key is not None:
             pitch, roll = key[0] * step, key[1] * step
-        to_ground = image_to_ground(self.config, pitch, roll)
-        to_image = np.linalg.inv(to_ground)
-        first_row = self._first_row(to_image)
-        result = (to_ground, to_image @ self._td_to_ground, first_row)
+        to_ground = _image_to_ground_rows(self.config, pitch, roll)
+        to_image = _inverse3(to_ground)
+        td_to_image = _product3(to_image, self._td_to_ground_rows)
+        result = (np.array(to_ground), np.array(td_to_image), self._first_row(to_image))
         if key is not None:
             if len(self._cache) >= 4096:
                 self._cache.clear()
             self._cache[key] = result
         return result
 
-    def _first_row(self, to_image: np.ndarray) -> int:
-        """Topmost image row inside the top-down view's ground footprint (its quadrilateral clipped to the image)."""
-        corners = self._footprint @ to_image.T
-        quad = np.float32(corners[:, :2] / corners[:, 2:])[[0, 1, 3, 2]]
-        frame = np.float32([[0, 0], [IMAGE_WIDTH - 1, 0], [IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1], [0, IMAGE_HEIGHT - 1]])
-        area, visible = cv2.intersectConvexConvex(cv2.convexHull(quad), frame)
-        if area <= 0 or visible is None:
-            return 0
-        return min(max(math.floor(visible[:, 0, 1].min()) - 1, 0), IMAGE_HEIGHT - 1)
+    def _first_row(self, to_image: list[list[float]]) -> int:
+        """Topmost image row inside the top-down view's ground footprint (its quadrilateral clipped to the image).
+
+        Plain floats (a cache miss runs on cold caches, where OpenCV's polygon calls cost 30 us)."""
+        quad = []
+        for forward, left in self._footprint:
+            u, v, w = (row[0] * forward + row[1] * left + row[2] for row in to_image)
+            quad.append((u / w, v / w))
+        top = _clipped_top(quad, IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1)
+        return 0 if top is None else min(max(math.floor(top) - 1, 0), IMAGE_HEIGHT - 1)
 
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""
@@ -280,15 +391,9 @@ class Perceiver:
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
-        nav = self._polar[flat == NAVIGABLE]
-        obstacle = functools.cache(lambda: self._polar[flat == OBSTACLE])  # gathered once, if read at all
-        vision = cv2.merge([cv2.compare(labels, code, cv2.CMP_EQ) for code in (OBSTACLE, ROCK, NAVIGABLE)])
-        perception = Perception(
-            vision_image=vision,
-            nav_dists=nav.real.copy(), nav_angles=nav.imag.copy(),
-            obs_dists=lambda: obstacle().real.copy(), obs_angles=lambda: obstacle().imag.copy(),
-            labels=labels,
-        )
+        # Each channel of the labels against its class code: two calls instead of three compares and a merge.
+        vision = cv2.compare(cv2.cvtColor(labels, cv2.COLOR_GRAY2RGB), _VISION_CODES, cv2.CMP_EQ)
+        perception = Perception(vision_image=vision, labels=labels, grid=self.grid)
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
@@ -462,13 +567,17 @@ class WorldMap:
         the channel's maximum), so :func:`rover.supporting_functions.navigable_cells` on this
         image gives exactly :meth:`navigable_mask`.
         """
+        return self.image_with_navigable()[0]
+
+    def image_with_navigable(self) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`image`, its navigable channel): nonzero exactly on the navigable cells, so the
+        metrics need not derive them from the image again."""
         obs, rock, nav = self._planes
-        masks = (cv2.compare(obs, nav, cv2.CMP_GT),
-                 cv2.compare(rock, 0.0, cv2.CMP_GT),
-                 cv2.bitwise_and(cv2.compare(nav, obs, cv2.CMP_GE), cv2.compare(nav, 0.0, cv2.CMP_GT)))
+        nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
+        masks = (cv2.bitwise_not(nav_wins), cv2.compare(rock, 0.0, cv2.CMP_GT),
+                 cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
         channels = []
-        for values, mask in zip((obs, rock, nav), masks):
-            top = float(values.max())
+        for values, mask, top in zip((obs, rock, nav), masks, self._planes.reshape(3, -1).max(axis=1).tolist()):
             scaled = cv2.convertScaleAbs(values, alpha=254.0 / top if top > 0 else 0.0, beta=1.0)
             channels.append(cv2.bitwise_and(scaled, mask))
-        return cv2.merge(channels)
+        return cv2.merge(channels), channels[2]

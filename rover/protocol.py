@@ -9,6 +9,7 @@ crosses the socket therefore goes through this module.
 from __future__ import annotations
 
 import binascii
+import functools
 import math
 import numbers
 import re
@@ -188,15 +189,22 @@ def _number_list(data: dict, name: str) -> tuple[float, ...]:
     raw = data.get(name)
     if not isinstance(raw, str):
         raise TelemetryError(name, "missing" if raw is None else f"expected a string, got {type(raw).__name__}")
+    try:
+        return _parse_number_list(raw)
+    except ValueError as exc:
+        raise TelemetryError(name, str(exc)) from None
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_number_list(raw: str) -> tuple[float, ...]:
+    """';'-separated numbers; ValueError naming the problem. Cached: the sample positions arrive
+    unchanged in every telemetry until a sample is picked up (12 numbers, 15 us a frame)."""
     if not raw.strip():
         return ()
     parts = raw.split(";")
     if len(parts) > 1000:
-        raise TelemetryError(name, "too many entries")
-    try:
-        return tuple(parse_number(p) for p in parts)
-    except ValueError as exc:
-        raise TelemetryError(name, str(exc)) from None
+        raise ValueError("too many entries")
+    return tuple(parse_number(p) for p in parts)
 
 
 def position_culture(position: str) -> str:
@@ -242,9 +250,11 @@ def decode_image(text: object) -> np.ndarray:
 def decode_jpeg(raw: bytes) -> np.ndarray:
     """A 320x160 JPEG as RGB uint8 (160, 320, 3); ValueError saying why not otherwise.
 
-    libjpeg-turbo through simplejpeg: the same pixels as cv2.imdecode, in 0.14 ms instead of
-    0.25 ms a frame here. The size is checked from the header, before decoding; a truncated
-    or corrupt stream is an error, not a grey-filled frame.
+    libjpeg-turbo through simplejpeg, in 0.12 ms instead of cv2.imdecode's 0.25 ms a frame here.
+    Its chroma is upsampled by pixel replication instead of cv2's interpolation ("fancy" upsampling),
+    10% less decoding time; it changes 7% of the channel values (mean 0.1 levels), at colour edges
+    only, and the Udacity dataset's replay figures not at all. The size is checked from the header,
+    before decoding; a truncated or corrupt stream is an error, not a grey-filled frame.
     """
     try:
         height, width, _, _ = simplejpeg.decode_jpeg_header(raw)
@@ -253,7 +263,7 @@ def decode_jpeg(raw: bytes) -> np.ndarray:
     if (height, width) != IMAGE_SHAPE[:2]:
         raise ValueError(f"expected 320x160, got {width}x{height}")
     try:
-        return simplejpeg.decode_jpeg(raw, colorspace="RGB")
+        return simplejpeg.decode_jpeg(raw, colorspace="RGB", fastupsample=True)
     except ValueError as exc:
         raise ValueError(f"not a decodable JPEG ({exc})") from None
 

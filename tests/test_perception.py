@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rover.config import MappingConfig, PerceptionConfig
+from rover.config import DecisionConfig, MappingConfig, PerceptionConfig
+from rover.decision import LANE_RANGE, LANE_STEP, lane_slice_count, lane_slices, ring_bin_count, ring_bins
 from rover.perception import (
     NAVIGABLE, OBSTACLE, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh, destination_points,
     ground_to_image, image_to_ground, rover_to_world, to_polar, top_down_to_ground, world_to_rover,
@@ -175,19 +176,20 @@ def test_perceive_outputs_on_a_real_frame(dataset_dir):
     assert perception.obs_dists.min() > CONFIG.camera_forward
 
 
-def test_obstacle_points_may_be_handed_over_as_a_function_run_on_first_read():
-    calls = []
-
-    def gather():
-        calls.append(1)
-        return np.arange(3.0)
-
-    empty = np.empty(0)
-    perception = Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, gather, empty)
-    assert not calls
-    assert perception.obs_dists.tolist() == [0.0, 1.0, 2.0] and perception.obs_dists.size == 3
-    assert len(calls) == 1  # kept after the first read
-    assert perception.obs_angles is empty
+def test_points_left_out_are_gathered_from_the_labels_once_on_first_read():
+    perceiver = Perceiver(CONFIG)
+    labels = np.zeros((160, 320), np.uint8)
+    labels[100:110, 150:170] = NAVIGABLE
+    labels[50:52, 10:13] = OBSTACLE
+    given = np.arange(3.0)
+    perception = Perception(np.zeros((160, 320, 3), np.uint8), nav_angles=given, labels=labels, grid=perceiver.grid)
+    assert "_obs_dists" in perception.__dict__ and perception.__dict__["_obs_dists"] is None  # not gathered yet
+    expected = perceiver.grid.dists[labels.ravel() == OBSTACLE]
+    assert expected.size == 6 and np.array_equal(perception.obs_dists, expected)
+    assert perception.obs_dists is perception.obs_dists  # kept after the first read
+    assert perception.nav_dists.size == 200 and perception.nav_angles is given
+    with pytest.raises(AttributeError, match="obs_angles"):
+        _ = Perception(np.zeros((160, 320, 3), np.uint8)).obs_angles
 
 
 @pytest.mark.parametrize("x, y, yaw", [(0.5, 0.5, 45.0), (199.5, 0.5, 135.0), (0.5, 199.5, 315.0), (100.0, 100.0, 200.0),
@@ -277,6 +279,8 @@ def test_world_map_image_matches_masks_on_random_evidence():
     assert image.dtype == np.uint8 and image.shape == (50, 50, 3)
     assert np.array_equal(navigable_cells(image), world.navigable_mask())
     assert np.array_equal(image[..., 0] > 0, world.obstacle_mask())
+    same_image, navigable = world.image_with_navigable()
+    assert np.array_equal(same_image, image) and np.array_equal(navigable > 0, world.navigable_mask())
 
 
 def test_rock_sightings_merge():
@@ -301,3 +305,38 @@ def test_thresholding_only_the_sampled_rows_changes_nothing(dataset_dir, pitch, 
             + color_thresh(image, CONFIG.rock_low, CONFIG.rock_high)).astype(np.uint8)
     expected = cv2.warpPerspective(full, td_to_image, (320, 160), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
     assert np.array_equal(perceiver.perceive(image, pose).labels, expected)
+
+
+@pytest.mark.parametrize("pitch, roll", [(0.0, 0.0), (1.4, 0.0), (358.5, 0.0), (0.0, 2.9), (2.5, 357.5), (8.0, 352.0),
+                                         (15.0, 0.0), (0.0, 345.0)])
+def test_first_row_is_the_topmost_row_the_top_down_view_samples(pitch, roll):
+    """The footprint clipped to the image starts within two rows above the highest pixel the warp reads."""
+    perceiver = Perceiver(CONFIG)
+    _, td_to_image, first_row = perceiver.homographies(Pose(0.0, 0.0, 0.0, pitch, roll))
+    rows, cols = np.mgrid[0:160, 0:320]
+    u, v, w = td_to_image @ np.stack([cols.ravel(), rows.ravel(), np.ones(rows.size)])
+    u, v = u / w, v / w
+    in_front = w * w[160] > 0  # the same side of the camera as the far ground (top row, centre)
+    sampled = in_front & (u >= 0) & (u <= 319) & (v >= 0) & (v <= 159)
+    assert sampled.any()
+    assert v[sampled].min() - 2 <= first_row <= v[sampled].min()
+
+
+def test_nav_histograms_from_the_grid_count_exactly_the_gathered_points(dataset_dir):
+    """The decision beams' counts from the per-pixel tables equal binning nav_dists / nav_angles themselves."""
+    decision = DecisionConfig()
+    perceiver = Perceiver(CONFIG)
+    questions = [(ring_bins, (decision.near_range, decision.ring_depth, math.radians(decision.bin_width)),
+                  ring_bin_count(math.radians(decision.bin_width))),
+                 (ring_bins, (5.0, 2.0, math.radians(3.0)), ring_bin_count(math.radians(3.0))),
+                 (lane_slices, (decision.corridor_half_width, LANE_STEP, LANE_RANGE),
+                  lane_slice_count(LANE_STEP, LANE_RANGE)),
+                 (lane_slices, (0.3, 0.25, 8.0), lane_slice_count(0.25, 8.0))]
+    for path in sorted((dataset_dir / "IMG").iterdir())[::25]:
+        perception = perceiver.perceive(load_rgb(path), Pose(100.0, 100.0, 30.0, 0.4, 359.3))
+        gathered = dataclasses.replace(perception, grid=None)
+        assert perception.nav_dists.size > 1000
+        for binner, args, length in questions:
+            counts = perception.nav_histogram(binner, args, length)
+            assert counts.sum() > 0
+            assert np.array_equal(counts, gathered.nav_histogram(binner, args, length))

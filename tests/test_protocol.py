@@ -46,7 +46,10 @@ def test_parses_every_field_of_real_frames(frames, culture):
         assert (telemetry.near_sample, telemetry.picking_up, telemetry.sample_count) == (False, False, 3)
         assert telemetry.samples_x == SAMPLES[0] and telemetry.samples_y == SAMPLES[1]
         expected_image = cv2.cvtColor(cv2.imread(str(frame.image_path)), cv2.COLOR_BGR2RGB)
-        assert telemetry.image.dtype == np.uint8 and np.array_equal(telemetry.image, expected_image)
+        assert telemetry.image.dtype == np.uint8 and telemetry.image.shape == expected_image.shape
+        # Chroma upsampled by replication, not cv2's interpolation: differences at colour edges only.
+        difference = np.abs(telemetry.image.astype(np.int16) - expected_image)
+        assert difference.mean() < 0.5 and np.count_nonzero(difference) < 0.2 * difference.size
         assert telemetry.time is None
 
 
@@ -99,6 +102,18 @@ def test_parse_number_rejects(text):
 def test_empty_sample_lists(payload):
     telemetry = parse_telemetry(payload | {"samples_x": "", "samples_y": "", "sample_count": "0"})
     assert telemetry.samples_x == () and telemetry.samples_y == () and telemetry.sample_count == 0
+
+
+def test_sample_lists_follow_every_change_of_the_field(payload):
+    """Parsed sample lists are cached by their text: a changed text is parsed anew, a bad one fails every time."""
+    first = parse_telemetry(payload | {"samples_x": "97.44;104.56", "samples_y": "74.65;80.78", "sample_count": "2"})
+    picked = parse_telemetry(payload | {"samples_x": "104.56", "samples_y": "80.78", "sample_count": "1"})
+    again = parse_telemetry(payload | {"samples_x": "97.44;104.56", "samples_y": "74.65;80.78", "sample_count": "2"})
+    assert first.samples_x == again.samples_x == (97.44, 104.56) and picked.samples_x == (104.56,)
+    assert first.samples_y == again.samples_y == (74.65, 80.78) and picked.samples_y == (80.78,)
+    for _ in range(2):
+        with pytest.raises(TelemetryError, match="samples_y"):
+            parse_telemetry(payload | {"samples_y": "74.65;x"})
 
 
 def _truncated_jpeg(payload):
