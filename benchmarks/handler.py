@@ -12,6 +12,11 @@ cores; OpenCV's worker threads, which only the baseline's warps keep busy, are n
   refuses float images, so the baseline converts to uint8 just before writing text.)
 * ours: ``Controller.handle`` - parse (simplejpeg decode), perception, world map, decision, two insets.
 
+Each runs with OpenCV's threads set as its own program sets them: ours single-threaded, as
+``rover drive`` runs it (one frame at a time, a woken worker thread only adds latency), the
+baseline with OpenCV's default pool, as the starter runs. ``--same-threads`` runs both with
+the default pool instead.
+
     python benchmarks/handler.py [--passes 3] [--data ../shared/udacity]
 """
 
@@ -201,7 +206,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--passes", type=int, default=3, help="passes over the dataset")
     parser.add_argument("--data", default=str(REPO.parent / "shared" / "udacity"))
+    parser.add_argument("--same-threads", action="store_true", help="ours with OpenCV's default threads too")
     args = parser.parse_args()
+    default_threads = cv2.getNumThreads()
+    ours_threads = default_threads if args.same_threads else 1
     data = Path(args.data)
     recording = read_recording(data / "test_dataset")
     payloads = [payload(f, f.image_path.read_bytes()) for f in recording.frames]
@@ -216,18 +224,23 @@ def main() -> int:
         ours, base = Controller(config, ground_truth=truth), StarterBaseline(truth01)
         perceiver = Perceiver(config.perception, config.mapping)
         for i, message in enumerate(payloads):
-            pair = [(ours_times, cpu_times["ours"], ours.handle), (base_times, cpu_times["baseline"], base.handle)]
-            for times, cpus, handle in (pair if (i + n) % 2 == 0 else pair[::-1]):
+            pair = [(ours_times, cpu_times["ours"], ours.handle, ours_threads),
+                    (base_times, cpu_times["baseline"], base.handle, default_threads)]
+            for times, cpus, handle, threads in (pair if (i + n) % 2 == 0 else pair[::-1]):
+                cv2.setNumThreads(threads)
                 wall, cpu = timed_both(handle, message)
                 times.append(wall)
                 cpus.append(cpu)
+            cv2.setNumThreads(ours_threads)
             perceive_times.append(timed(perceiver.perceive, images[i], poses[i]))
             f = recording.frames[i]
+            cv2.setNumThreads(default_threads)
             base_perceive_times.append(timed(base.perception_step, images[i], f.x, f.y, f.yaw))
     ours_ms, base_ms = statistics.median(ours_times) * 1e3, statistics.median(base_times) * 1e3
     perceive_ms = statistics.median(perceive_times) * 1e3
     base_perceive_ms = statistics.median(base_perceive_times) * 1e3
-    print(f"frames timed: {len(ours_times)} per handler ({args.passes} passes x {len(payloads)})")
+    print(f"frames timed: {len(ours_times)} per handler ({args.passes} passes x {len(payloads)}); OpenCV threads: "
+          f"ours {ours_threads}, baseline {default_threads}")
     print(f"handler  baseline median {base_ms:.3f} ms | ours median {ours_ms:.3f} ms | ratio ours/baseline "
           f"{ours_ms / base_ms:.3f} (target <= 0.25)")
     print(f"perception  baseline median {base_perceive_ms:.3f} ms | ours median {perceive_ms:.3f} ms "
@@ -236,6 +249,7 @@ def main() -> int:
     ours_cpu, base_cpu = (statistics.median(cpu_times[k]) * 1e3 for k in ("ours", "baseline"))
     print(f"handler CPU time (this thread)  baseline median {base_cpu:.3f} ms | ours median {ours_cpu:.3f} ms | "
           f"ratio {ours_cpu / base_cpu:.3f}")
+    cv2.setNumThreads(ours_threads)
     breakdown = stage_breakdown(config, payloads, truth)
     print("ours by step (median ms): " + ", ".join(f"{name} {ms:.3f}" for name, ms in breakdown.items()))
     return 0
