@@ -104,7 +104,8 @@ class NavigationMemory:
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
     revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier
     sought_rock: tuple[float, float] | None = None  # [m] the located rock the current goal is next to
-    rocks_sought: list[tuple[float, float]] = field(default_factory=list)  # [m] located rocks a trip was planned to
+    # [m] each trip planned to a located rock: the rock, and the goal's centre (None: no way there)
+    rock_trips: list[tuple[tuple[float, float], tuple[float, float] | None]] = field(default_factory=list)
 
     def enter(self, mode: Mode, now: float, phase: str = "") -> None:
         self.mode, self.mode_since = mode, now
@@ -749,20 +750,29 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
 
 
 def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool:
-    """Drive next to the nearest located rock that no pickup took, once per rock.
+    """Drive next to the nearest located rock that no pickup took, up to rock_seek_trips times per
+    rock, each trip from a side the earlier ones did not end on.
 
-    An approach given up (lost from view behind a bend, timed out) or a sample glimpsed while
-    busy is left on the map; crawling rarely brings it into view again.
+    An approach given up (lost from view behind a bend, timed out, blocked on the way in) or a
+    sample glimpsed while busy is left on the map; crawling rarely brings it into view again,
+    and a sample by a boulder may be reachable from one side only.
     """
     cfg = s.config
+    radius = cfg.rock_seek_radius
     now_ignored = [(x, y) for x, y, until in memory.rock_ignored if until > s.now]
-    done = memory.collected + memory.rocks_sought + now_ignored
+    done = memory.collected + now_ignored
+
+    def trip_goals(rock: tuple[float, float]) -> list[tuple[float, float] | None]:
+        return [goal for sought, goal in memory.rock_trips if math.dist(sought, rock) < radius]
+
     rocks = [rock for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings)
-             if all(math.hypot(rock[0] - x, rock[1] - y) >= cfg.rock_seek_radius for x, y in done)]
-    for rock in sorted(rocks, key=lambda r: math.hypot(r[0] - s.telemetry.x, r[1] - s.telemetry.y)):
-        memory.rocks_sought.append(rock)
-        goals = planning.disk_mask(cost.shape, [rock], cfg.rock_seek_radius) & np.isfinite(cost)
+             if all(math.dist(rock, spot) >= radius for spot in done) and len(trip_goals(rock)) < cfg.rock_seek_trips]
+    for rock in sorted(rocks, key=lambda r: math.dist(r, s.position)):
+        earlier = [goal for goal in trip_goals(rock) if goal is not None]
+        goals = planning.disk_mask(cost.shape, [rock], radius) & np.isfinite(cost)
+        goals &= ~planning.disk_mask(cost.shape, earlier, radius)
         cells = planning.shortest_path(cost, _rover_cell(s), goals) if goals.any() else None
+        memory.rock_trips.append((rock, None if cells is None else (cells[-1][0] + 0.5, cells[-1][1] + 0.5)))
         if cells is not None:
             _set_path(memory, s, Mode.GOTO, cells)
             memory.sought_rock = rock

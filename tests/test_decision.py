@@ -563,7 +563,36 @@ def test_a_located_rock_no_pickup_took_gets_a_trip_that_ends_in_an_approach():
     assert math.hypot(goal[0] + 0.5 - 92.0, goal[1] + 0.5 - 104.0) <= CONFIG.rock_seek_radius
     rig.step(OPEN_FIELD, speed=0.5, x=goal[0] + 0.5, y=goal[1] + 0.5, sample_count=2)
     assert rig.mode is Mode.APPROACH and memory.rock == pytest.approx((92.0, 104.0))
-    assert memory.rocks_sought == [pytest.approx((92.0, 104.0))]  # one trip per rock
+    assert [rock for rock, _ in memory.rock_trips] == [pytest.approx((92.0, 104.0))]
+
+
+def test_trips_to_a_rock_end_on_new_sides_and_stop_after_rock_seek_trips():
+    """A sample by a boulder may be reachable from one side only: each new trip ends away from the
+    earlier trips' goals, and after rock_seek_trips trips the rock is left alone."""
+    rig = Rig()
+    navigable = np.zeros((200, 200), bool)
+    navigable[90:111, 80:131] = True  # 21 m wide: room on every side of the rock
+    _paint(rig.state, navigable)
+    _drove(rig, range(80, 131))
+    for _ in range(CONFIG.rock_seek_sightings):
+        rig.state.worldmap.add_rock(100.0, 100.0)
+    memory = rig.state.navigation
+    goals = []
+    for trip in range(CONFIG.rock_seek_trips + 1):
+        for i in range(int(CONFIG.stagnation_time / 0.5) + 3):  # finding nothing, well away from the rock
+            rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+            if memory.sought_rock is not None:
+                break
+        if trip == CONFIG.rock_seek_trips:
+            assert memory.sought_rock is None and len(memory.rock_trips) == CONFIG.rock_seek_trips
+            break
+        assert memory.sought_rock == pytest.approx((100.0, 100.0))
+        goal = memory.rock_trips[-1][1]
+        assert math.dist(goal, (100.0, 100.0)) <= CONFIG.rock_seek_radius + 0.8
+        assert all(math.dist(goal, earlier) >= CONFIG.rock_seek_radius for earlier in goals)
+        goals.append(goal)
+        memory.enter(Mode.FORWARD, rig.now)  # the trip ends without the sample (blocked on the way in)
+        memory.sought_rock = None
 
 
 @pytest.mark.parametrize("collected", [False, True])
@@ -572,7 +601,7 @@ def test_no_trip_to_a_rock_seen_too_rarely_or_already_picked_up(collected):
     if collected:
         rig.state.navigation.collected.append((92.8, 104.3))
     _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings if collected else CONFIG.rock_seek_sightings - 1)
-    assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rocks_sought
+    assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rock_trips
 
 
 @pytest.mark.parametrize("samples_left, home_at", [(0, 40.0 / 3.0), (2, 30.0)])
