@@ -10,6 +10,10 @@ generated worlds mapped >= 90 %, all samples, home.
     python benchmarks/missions.py --unity-seeds 5 --worlds 0 --max-time 900
     python benchmarks/missions.py --sockets             # through `rover drive` over the socket
 
+Generated worlds have no time target, so they run with ``--generated-return-by`` (780 s): the
+rover explores on until it must leave to be home by then, not by the Unity budget's 570 s
+(``--generated-return-by 0`` keeps the configured one).
+
 Missions run one at a time (the machine is shared); ``--in-process`` (the default) skips the
 socket round trip, which changes no decision: the report depends on world, seed and config only.
 """
@@ -22,10 +26,12 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
 
+from rover.config import load_config
 from rover.mission import MissionOptions, run_mission
 
 REPO = Path(__file__).resolve().parent.parent
@@ -73,18 +79,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-time", type=float, default=900.0, help="[s] simulated time limit per mission")
     parser.add_argument("--config", help="controller TOML overlaid on the shipped configuration")
     parser.add_argument("--sockets", action="store_true", help="run through `rover drive` over the socket")
+    parser.add_argument("--generated-return-by", type=float, default=780.0,
+                        help="[s] decision.return_by on generated worlds (no time target there; 0: as configured)")
     parser.add_argument("--out", default=str(REPO / "benchmarks" / "missions.md"), help="markdown table file")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     plan = [("unity", seed, 0) for seed in range(1, args.unity_seeds + 1)]
     plan += [("generated", 1, world_seed) for world_seed in range(1, args.worlds + 1)]
     paths = unity_paths() if args.unity_seeds else {}
+    config = load_config(args.config)
+    generated_config = config
+    if args.generated_return_by > 0:
+        decision = config.decision
+        generated_config = replace(config, decision=replace(
+            decision, return_by=args.generated_return_by, give_up_by=max(decision.give_up_by, args.generated_return_by)))
     rows = []
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as scratch:
         for world, seed, world_seed in tqdm(plan, unit="mission"):
             options = MissionOptions(
-                seed=seed, world_seed=world_seed, config_path=args.config, video=False, progress=False,
+                seed=seed, world_seed=world_seed, config=config if world == "unity" else generated_config,
+                video=False, progress=False,
                 out_dir=str(Path(scratch) / f"{world}-{seed}-{world_seed}"), max_time=args.max_time,
                 in_process=not args.sockets, **(paths if world == "unity" else {}))
             report = run_mission(options)
@@ -94,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     command = "python benchmarks/missions.py " + " ".join(argv if argv is not None else sys.argv[1:])
     document = (f"# Mission benchmark\n\nProduced by `{command.strip()}` "
                 f"({len(rows)} missions, {time.monotonic() - started:.0f} s wall, max {args.max_time:.0f} s simulated "
-                f"each).\n\n{text}\n")
+                f"each; generated worlds with decision.return_by = {generated_config.decision.return_by:.0f} s, "
+                f"Unity with {config.decision.return_by:.0f} s).\n\n{text}\n")
     Path(args.out).write_text(document, encoding="utf-8")
     sys.stdout.write(text + "\n")
     return 0
