@@ -166,7 +166,8 @@ class DecisionConfig:
     rock_lost_time: float = 4.0  # [s] unseen this long, the rock is dropped
     rock_ignore_time: float = 60.0  # [s] a given-up rock is ignored this long
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
-    rock_seek_radius: float = 3.0  # [m] a located rock this close to a pickup is that sample; trips to one end this close
+    rock_seek_radius: float = 3.0  # [m] trips to a located rock end this close to it
+    rock_done_radius: float = 5.0  # [m] a located rock this close to a pickup is that sample (spawn points are >= 7 m apart)
     rock_seek_sightings: int = 3  # located this often, an uncollected rock is worth a trip of its own
     rock_seek_trips: int = 3  # [trips] most trips to one located rock, each ending on another side of it
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
@@ -208,11 +209,11 @@ class DecisionConfig:
                     "blocked_distance", "reverse_check_time", "reverse_min_progress", "stop_turn_timeout",
                     "turn_stall_time", "reverse_throttle", "recovery_window", "rock_range", "approach_speed",
                     "approach_gain", "approach_timeout", "rock_lost_time", "rock_merge_radius", "rock_seek_radius",
-                    "rock_seek_sightings", "rock_seek_trips", "pickup_retry", "pickup_backout", "stagnation_time",
-                    "frontier_retry", "wall_margin", "explore_radius", "search_radius", "revisit_distance",
-                    "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius", "replan_interval",
-                    "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead", "return_by",
-                    "return_speed", "return_detour", "give_up_by")
+                    "rock_done_radius", "rock_seek_sightings", "rock_seek_trips", "pickup_retry", "pickup_backout",
+                    "stagnation_time", "frontier_retry", "wall_margin", "explore_radius", "search_radius",
+                    "revisit_distance", "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius",
+                    "replan_interval", "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead",
+                    "return_by", "return_speed", "return_detour", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")

@@ -89,6 +89,7 @@ class NavigationMemory:
     reverse_from: tuple[float, float, float] | None = None  # x, y [m] where the current back-up began, and when [s]
     rock: tuple[float, float] | None = None  # [m] world position of the rock being approached
     rock_seen: float = 0.0  # [s]
+    rock_sighted: bool = True  # the approached rock was seen in this approach (not so, yet, at a trip's end)
     rock_ignored: list[tuple[float, float, float]] = field(default_factory=list)  # x, y [m], until [s]
     collected: list[tuple[float, float]] = field(default_factory=list)  # [m] where pickups finished
     pickup_sent: float = -math.inf  # [s]
@@ -104,6 +105,7 @@ class NavigationMemory:
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
     revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier
     sought_rock: tuple[float, float] | None = None  # [m] the located rock the current goal is next to
+    rocks_absent: list[tuple[float, float]] = field(default_factory=list)  # [m] located rocks a trip found no rock at
     # [m] each trip planned to a located rock: the rock, and the goal's centre (None: no way there)
     rock_trips: list[tuple[tuple[float, float], tuple[float, float] | None]] = field(default_factory=list)
 
@@ -355,7 +357,7 @@ def _interrupt(memory: NavigationMemory, s: Situation) -> None:
     elif memory.mode in ROCK_HUNTING and s.samples_left > 0:
         rock = _rock_in_view(memory, s)
         if rock is not None:
-            memory.rock, memory.rock_seen = rock, s.now
+            memory.rock, memory.rock_seen, memory.rock_sighted = rock, s.now, True
             _leave_for(memory, Mode.APPROACH, s.now)
 
 
@@ -559,9 +561,11 @@ def _approach(memory: NavigationMemory, s: Situation) -> Command:
     sighting = _rock_in_view(memory, s)
     if sighting is not None and math.hypot(sighting[0] - memory.rock[0], sighting[1] - memory.rock[1]) < 3.0:
         memory.rock = ((memory.rock[0] + sighting[0]) / 2.0, (memory.rock[1] + sighting[1]) / 2.0)
-        memory.rock_seen = s.now
+        memory.rock_seen, memory.rock_sighted = s.now, True
     lost = s.now - memory.rock_seen > cfg.rock_lost_time
     if lost or s.now - memory.mode_since > cfg.approach_timeout:
+        if not memory.rock_sighted:  # a trip's end with nothing in view: a mis-ranged sighting, no rock
+            memory.rocks_absent.append(memory.rock)
         memory.rock_ignored.append((*memory.rock, s.now + cfg.rock_ignore_time))
         memory.rock = None
         return _resume(memory, s)
@@ -651,7 +655,7 @@ def _arrive(memory: NavigationMemory, s: Situation) -> Command:
         return _done(memory, s)
     if memory.sought_rock is not None:  # next to a located rock: approach it as if just seen
         memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
-        memory.rock, memory.rock_seen = memory.sought_rock, s.now
+        memory.rock, memory.rock_seen, memory.rock_sighted = memory.sought_rock, s.now, False
         memory.resume = Mode.FORWARD
         memory.enter(Mode.APPROACH, s.now)
         return _approach(memory, s)
@@ -755,18 +759,21 @@ def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool
 
     An approach given up (lost from view behind a bend, timed out, blocked on the way in) or a
     sample glimpsed while busy is left on the map; crawling rarely brings it into view again,
-    and a sample by a boulder may be reachable from one side only.
+    and a sample by a boulder may be reachable from one side only. A located rock within
+    rock_done_radius of a pickup is a mis-ranged sighting of that sample, not worth a trip, and so
+    is one a trip reached without seeing a rock.
     """
     cfg = s.config
     radius = cfg.rock_seek_radius
-    now_ignored = [(x, y) for x, y, until in memory.rock_ignored if until > s.now]
-    done = memory.collected + now_ignored
+    passed_over = [(x, y) for x, y, until in memory.rock_ignored if until > s.now] + memory.rocks_absent
 
     def trip_goals(rock: tuple[float, float]) -> list[tuple[float, float] | None]:
         return [goal for sought, goal in memory.rock_trips if math.dist(sought, rock) < radius]
 
     rocks = [rock for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings)
-             if all(math.dist(rock, spot) >= radius for spot in done) and len(trip_goals(rock)) < cfg.rock_seek_trips]
+             if all(math.dist(rock, spot) >= cfg.rock_done_radius for spot in memory.collected)
+             and all(math.dist(rock, spot) >= radius for spot in passed_over)
+             and len(trip_goals(rock)) < cfg.rock_seek_trips]
     for rock in sorted(rocks, key=lambda r: math.dist(r, s.position)):
         earlier = [goal for goal in trip_goals(rock) if goal is not None]
         goals = planning.disk_mask(cost.shape, [rock], radius) & np.isfinite(cost)

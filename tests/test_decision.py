@@ -566,6 +566,25 @@ def test_a_located_rock_no_pickup_took_gets_a_trip_that_ends_in_an_approach():
     assert [rock for rock, _ in memory.rock_trips] == [pytest.approx((92.0, 104.0))]
 
 
+def test_a_trip_that_finds_no_rock_at_its_end_drops_that_rock():
+    """A mis-ranged sighting leaves a located rock where there is none: after a trip there shows
+    nothing, no further trip goes there."""
+    rig = Rig()
+    _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings)
+    memory = rig.state.navigation
+    x, y = memory.goal[0] + 0.5, memory.goal[1] + 0.5
+    rig.step(OPEN_FIELD, speed=0.0, x=x, y=y, sample_count=2)
+    assert rig.mode is Mode.APPROACH
+    while rig.mode is Mode.APPROACH:  # nothing yellow in view
+        rig.step(OPEN_FIELD, speed=0.0, x=x, y=y, sample_count=2)
+        assert rig.now < 100.0
+    assert memory.rocks_absent == [pytest.approx((92.0, 104.0))]
+    rig.now += CONFIG.rock_ignore_time  # long after the approach's ignore has run out
+    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+    assert len(memory.rock_trips) == 1 and memory.sought_rock is None
+
+
 def test_trips_to_a_rock_end_on_new_sides_and_stop_after_rock_seek_trips():
     """A sample by a boulder may be reachable from one side only: each new trip ends away from the
     earlier trips' goals, and after rock_seek_trips trips the rock is left alone."""
@@ -597,9 +616,10 @@ def test_trips_to_a_rock_end_on_new_sides_and_stop_after_rock_seek_trips():
 
 @pytest.mark.parametrize("collected", [False, True])
 def test_no_trip_to_a_rock_seen_too_rarely_or_already_picked_up(collected):
+    """Picked up counts within rock_done_radius: a sample's mis-ranged sightings are no other sample."""
     rig = Rig()
     if collected:
-        rig.state.navigation.collected.append((92.8, 104.3))
+        rig.state.navigation.collected.append((92.0 + CONFIG.rock_done_radius - 0.5, 104.0))
     _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings if collected else CONFIG.rock_seek_sightings - 1)
     assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rock_trips
 
