@@ -290,8 +290,8 @@ def own_map(worldmap: WorldMap, passable_share: float = 0.5,
     cells are part wall). Known: more than ``min_evidence`` frames' worth of votes, weighted by
     nearness, so ground glimpsed only from afar (a side canyon's mouth past a wall) stays unexplored.
     """
-    evidence = worldmap.evidence
-    nav, obs = evidence[..., 2], evidence[..., 0]
+    votes = worldmap.votes
+    nav, obs = votes[..., 2], votes[..., 0]
     return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.certainty() > min_evidence
 
 
@@ -341,7 +341,7 @@ def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
         memory.visited[block] = True
         np.minimum(memory.first_visit[block], np.float32(s.now), out=memory.first_visit[block])
         memory.last_visit[block] = s.now
-    memory.known_cells = cv2.countNonZero(s.worldmap.evidence[..., 2])  # far walls are not new ground
+    memory.known_cells = cv2.countNonZero(s.worldmap.votes[..., 2])  # far walls are not new ground
     if memory.known_cells >= memory.gain_anchor + s.config.min_new_cells:
         memory.gain_anchor = memory.known_cells
         memory.last_gain_time = s.now

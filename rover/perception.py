@@ -35,6 +35,9 @@ TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down vi
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
 _VISION_CODES = (float(OBSTACLE), float(ROCK), float(NAVIGABLE), 0.0)  # vision_image's channels, in order
+# [votes] evidence drawn at full brightness in the map image: obstacle, rock, navigable (medians on a
+# Unity mission's known cells: 1.2 obstacle, 18 navigable)
+MAP_FULL_VOTES = (6.0, 3.0, 20.0)
 
 
 @dataclass(frozen=True)
@@ -485,6 +488,9 @@ class WorldMap:
     near ground is seen sharply, far ground smeared by the warp. A cell is navigable when its
     navigable evidence is positive and at least its obstacle evidence; obstacle when obstacle
     evidence is larger; unknown when neither channel has evidence.
+
+    The map image is redrawn only where a frame voted, not whole every frame (it is drawn for
+    every telemetry's inset); writing through :attr:`evidence` makes the next image a whole redraw.
     """
 
     def __init__(self, size: int = 200, mapping: MappingConfig | None = None):
@@ -492,8 +498,26 @@ class WorldMap:
         self.mapping = mapping or MappingConfig(world_size=size)
         # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
         self._planes = np.zeros((3, size, size), np.float32)
-        self.evidence = self._planes.transpose(1, 2, 0)
+        self._evidence = self._planes.transpose(1, 2, 0)
+        self._image = np.zeros((size, size, 3), np.uint8)
+        self._navigable = np.zeros((size, size), np.uint8)
+        self._redraw_all = False
         self.rocks: list[LocatedRock] = []
+
+    @property
+    def evidence(self) -> np.ndarray:
+        """(size, size, 3) float32 channels obstacle, rock, navigable, writable: the next
+        :meth:`image` is redrawn whole, since the caller may have written. Readers that need no
+        redraw use :attr:`votes`."""
+        self._redraw_all = True
+        return self._evidence
+
+    @property
+    def votes(self) -> np.ndarray:
+        """:attr:`evidence` read-only."""
+        view = self._evidence.view()
+        view.flags.writeable = False
+        return view
 
     def add(self, perception: Perception) -> None:
         """Accumulate one frame's evidence and merge its rock sightings."""
@@ -512,6 +536,7 @@ class WorldMap:
             vote = self._vote(cells, perception.origin)
             self._planes[2].reshape(-1)[cells] += vote * share
             self._planes[0].reshape(-1)[cells] += self.mapping.obstacle_weight * vote * (1.0 - share)
+            self._draw(slice(low // self.size, (high - 1) // self.size + 1), rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y)
 
@@ -528,7 +553,8 @@ class WorldMap:
         """Merge a sighting [m] into the nearest located rock within rock_merge_radius, else add one."""
         xi, yi = int(math.floor(x)), int(math.floor(y))
         if 0 <= xi < self.size and 0 <= yi < self.size:
-            self.evidence[yi, xi, 1] += 1.0
+            self._planes[1, yi, xi] += 1.0
+            self._draw(slice(yi, yi + 1))
         radius = self.mapping.rock_merge_radius
         nearest = min(self.rocks, key=lambda r: (r.x - x) ** 2 + (r.y - y) ** 2, default=None)
         if nearest is not None and (nearest.x - x) ** 2 + (nearest.y - y) ** 2 <= radius * radius:
@@ -545,39 +571,56 @@ class WorldMap:
 
     def navigable_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: navigable evidence > 0 and >= obstacle evidence."""
-        nav, obs = self.evidence[..., 2], self.evidence[..., 0]
+        obs, _, nav = self._planes
         return (nav > 0) & (nav >= obs)
 
     def obstacle_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: obstacle evidence exceeds navigable evidence."""
-        return self.evidence[..., 0] > self.evidence[..., 2]
+        return self._planes[0] > self._planes[2]
 
     def known_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: any navigable or obstacle evidence (the rest is unknown)."""
-        return (self.evidence[..., 0] > 0) | (self.evidence[..., 2] > 0)
+        return (self._planes[0] > 0) | (self._planes[2] > 0)
 
     def certainty(self) -> np.ndarray:
         """(size, size) float32 frames' worth of votes per cell, each weighted by nearness as the evidence is."""
-        return self.evidence[..., 2] + self.evidence[..., 0] * (1.0 / self.mapping.obstacle_weight)
+        return self._planes[2] + self._planes[0] * (1.0 / self.mapping.obstacle_weight)
 
     def image(self) -> np.ndarray:
-        """The map as uint8 (200, 200, 3), row = world y, col = world x; channels obstacle, rock, navigable.
+        """The map as uint8 (size, size, 3), row = world y, col = world x; channels obstacle, rock, navigable.
 
-        Only the winning class of a cell is drawn (brightness 1..255 = its evidence relative to
-        the channel's maximum), so :func:`rover.supporting_functions.navigable_cells` on this
-        image gives exactly :meth:`navigable_mask`.
+        Only the winning class of a cell is drawn, brightness 1..255 for evidence 0..MAP_FULL_VOTES
+        (more is drawn at 255; OpenCV's rounding), so :func:`rover.supporting_functions.navigable_cells` on this image
+        gives exactly :meth:`navigable_mask`.
         """
-        return self.image_with_navigable()[0]
+        return self.image_with_navigable()[0].copy()
 
     def image_with_navigable(self) -> tuple[np.ndarray, np.ndarray]:
-        """(:meth:`image`, its navigable channel): nonzero exactly on the navigable cells, so the
-        metrics need not derive them from the image again."""
-        obs, rock, nav = self._planes
+        """(:meth:`image`, its navigable channel: nonzero exactly on the navigable cells), as
+        read-only views of the map's own image: no copy, valid until the next :meth:`add`."""
+        if self._redraw_all:
+            self._redraw_all = False
+            self._draw(slice(0, self.size))
+        image, navigable = self._image.view(), self._navigable.view()
+        image.flags.writeable = navigable.flags.writeable = False
+        return image, navigable
+
+    def _draw(self, rows: slice, *, rocks: bool = True) -> None:
+        """Redraw a band of the image's rows from their evidence (a frame votes within one; OpenCV
+        on the band costs less than numpy's fancy indexing of the frame's few hundred cells).
+        ``rocks=False`` leaves the rock channel, which only :meth:`add_rock` changes."""
+        obs, rock, nav = (plane[rows] for plane in self._planes)
+        image = self._image[rows]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
-        masks = (cv2.bitwise_not(nav_wins), cv2.compare(rock, 0.0, cv2.CMP_GT),
-                 cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
-        channels = []
-        for values, mask, top in zip((obs, rock, nav), masks, self._planes.reshape(3, -1).max(axis=1).tolist()):
-            scaled = cv2.convertScaleAbs(values, alpha=254.0 / top if top > 0 else 0.0, beta=1.0)
-            channels.append(cv2.bitwise_and(scaled, mask))
-        return cv2.merge(channels), channels[2]
+        image[..., 0] = cv2.bitwise_and(_scaled(obs, MAP_FULL_VOTES[0]), cv2.bitwise_not(nav_wins))
+        navigable = cv2.bitwise_and(_scaled(nav, MAP_FULL_VOTES[2]),
+                                    cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
+        image[..., 2] = navigable
+        self._navigable[rows] = navigable
+        if rocks:
+            image[..., 1] = cv2.bitwise_and(_scaled(rock, MAP_FULL_VOTES[1]), cv2.compare(rock, 0.0, cv2.CMP_GT))
+
+
+def _scaled(votes: np.ndarray, full: float) -> np.ndarray:
+    """uint8 brightness 1..255 for evidence 0..full (more saturates)."""
+    return cv2.convertScaleAbs(votes, alpha=254.0 / full, beta=1.0)

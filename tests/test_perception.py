@@ -14,9 +14,11 @@ from hypothesis import strategies as st
 from rover.config import DecisionConfig, MappingConfig, PerceptionConfig
 from rover.decision import LANE_RANGE, LANE_STEP, lane_slice_count, lane_slices, ring_bin_count, ring_bins
 from rover.perception import (
-    NAVIGABLE, OBSTACLE, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh, destination_points,
+    MAP_FULL_VOTES, NAVIGABLE, OBSTACLE, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh,
+    destination_points,
     ground_to_image, image_to_ground, rover_to_world, to_polar, top_down_to_ground, world_to_rover,
 )
+from rover.recording import read_recording
 from rover.supporting_functions import navigable_cells
 
 CONFIG = PerceptionConfig()
@@ -281,6 +283,32 @@ def test_world_map_image_matches_masks_on_random_evidence():
     assert np.array_equal(image[..., 0] > 0, world.obstacle_mask())
     same_image, navigable = world.image_with_navigable()
     assert np.array_equal(same_image, image) and np.array_equal(navigable > 0, world.navigable_mask())
+
+
+def test_map_image_drawn_frame_by_frame_is_the_whole_redraw_and_sees_direct_writes(dataset_dir):
+    """The map image is redrawn only where a frame voted; after a replay of the dataset (and its
+    rocks) it equals a redraw of the whole map, and a write through ``evidence`` shows at once."""
+    recording = read_recording(dataset_dir)
+    perceiver, world = Perceiver(CONFIG), WorldMap(200)
+    for frame in recording.frames[::3]:
+        world.add(perceiver.perceive(load_rgb(frame.image_path), Pose(frame.x, frame.y, frame.yaw,
+                                                                      frame.pitch, frame.roll)))
+    world.add_rock(100.4, 90.7)
+    drawn, navigable = (view.copy() for view in world.image_with_navigable())
+    assert drawn[..., 2].any() and drawn[..., 0].any() and drawn[90, 100, 1] > 0
+    world.evidence  # any access may write: the next image is a whole redraw
+    redrawn, renavigable = world.image_with_navigable()
+    assert np.array_equal(drawn, redrawn) and np.array_equal(navigable, renavigable)
+    world.evidence[5, 7, 2] = 1.0
+    assert world.image()[5, 7, 2] > 0 and world.navigable_mask()[5, 7]
+    assert not world.image_with_navigable()[0].flags.writeable  # views of the live image, read-only
+
+
+def test_map_brightness_grows_with_evidence_up_to_map_full_votes():
+    world = WorldMap(10, MappingConfig(world_size=10))
+    votes = [0.01, MAP_FULL_VOTES[2] / 2, MAP_FULL_VOTES[2], 10 * MAP_FULL_VOTES[2]]
+    world.evidence[0, :4, 2] = votes
+    assert world.image()[0, :4, 2].tolist() == [1, 128, 255, 255]
 
 
 def test_rock_sightings_merge():
