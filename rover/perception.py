@@ -489,8 +489,9 @@ class WorldMap:
     navigable evidence is positive and at least its obstacle evidence; obstacle when obstacle
     evidence is larger; unknown when neither channel has evidence.
 
-    The map image is redrawn only where a frame voted, not whole every frame (it is drawn for
-    every telemetry's inset); writing through :attr:`evidence` makes the next image a whole redraw.
+    The map image is redrawn only in the band of rows a frame voted in, not whole every frame
+    (it is drawn for every telemetry's inset); writing through :attr:`evidence` makes the next
+    image a whole redraw.
     """
 
     def __init__(self, size: int = 200, mapping: MappingConfig | None = None):
@@ -590,8 +591,8 @@ class WorldMap:
         """The map as uint8 (size, size, 3), row = world y, col = world x; channels obstacle, rock, navigable.
 
         Only the winning class of a cell is drawn, brightness 1..255 for evidence 0..MAP_FULL_VOTES
-        (more is drawn at 255; OpenCV's rounding), so :func:`rover.supporting_functions.navigable_cells` on this image
-        gives exactly :meth:`navigable_mask`.
+        (more is drawn at 255), so :func:`rover.supporting_functions.navigable_cells` on this
+        image gives exactly :meth:`navigable_mask`.
         """
         return self.image_with_navigable()[0].copy()
 
