@@ -90,9 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     config = load_config(args.config)
     generated_config = config
     if args.generated_return_by > 0:
-        decision = config.decision
-        generated_config = replace(config, decision=replace(
-            decision, return_by=args.generated_return_by, give_up_by=max(decision.give_up_by, args.generated_return_by)))
+        late = args.generated_return_by
+        decision = replace(config.decision, return_by=late, give_up_by=max(config.decision.give_up_by, late))
+        generated_config = replace(config, decision=decision)
     rows = []
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as scratch:

@@ -167,7 +167,7 @@ class DecisionConfig:
     rock_ignore_time: float = 60.0  # [s] a given-up rock is ignored this long
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
     rock_seek_radius: float = 3.0  # [m] trips to a located rock end this close to it
-    rock_done_radius: float = 5.0  # [m] a located rock this close to a pickup is that sample (spawn points are >= 7 m apart)
+    rock_done_radius: float = 5.0  # [m] a located rock this close to a pickup is that sample (spawns >= 7 m apart)
     rock_seek_sightings: int = 3  # located this often, an uncollected rock is worth a trip of its own
     rock_seek_trips: int = 3  # [trips] most trips to one located rock, each ending on another side of it
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
