@@ -617,7 +617,7 @@ def _pickup(memory: NavigationMemory, s: Situation) -> Command:
 def _travel(memory: NavigationMemory, s: Situation) -> Command:
     """Follow the planned path (goto a frontier, or home); re-plan as the map grows."""
     cfg = s.config
-    goal_centre = (memory.goal[0] + 0.5, memory.goal[1] + 0.5)
+    goal_centre = _centre(memory.goal)
     arrive = cfg.home_radius if memory.mode is Mode.HOME else cfg.arrive_radius
     if math.hypot(goal_centre[0] - s.telemetry.x, goal_centre[1] - s.telemetry.y) <= arrive:
         return _arrive(memory, s)
@@ -654,7 +654,7 @@ def _arrive(memory: NavigationMemory, s: Situation) -> Command:
         memory.enter(Mode.DONE, s.now)
         return _done(memory, s)
     if memory.sought_rock is not None:  # next to a located rock: approach it as if just seen
-        memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
+        memory.finished_goals.append(_centre(memory.goal))
         memory.rock, memory.rock_seen, memory.rock_sighted = memory.sought_rock, s.now, False
         memory.resume = Mode.FORWARD
         memory.enter(Mode.APPROACH, s.now)
@@ -671,7 +671,7 @@ def _give_up_goal(memory: NavigationMemory, s: Situation) -> Command:
 
 def _finish_goal(memory: NavigationMemory, s: Situation) -> Command:
     """A goto goal reached or given up: never again a goal, and crawling starts afresh from here."""
-    memory.finished_goals.append((memory.goal[0] + 0.5, memory.goal[1] + 0.5))
+    memory.finished_goals.append(_centre(memory.goal))
     memory.enter(Mode.FORWARD, s.now)
     memory.last_gain_time = s.now
     memory.old_ground_since = None
@@ -706,6 +706,11 @@ def _planning_grids(memory: NavigationMemory, s: Situation) -> tuple[np.ndarray,
 
 def _rover_cell(s: Situation) -> tuple[int, int]:
     return int(s.telemetry.x), int(s.telemetry.y)
+
+
+def _centre(cell: tuple[int, int]) -> tuple[float, float]:
+    """[m] World (x, y) of a map cell's centre."""
+    return cell[0] + 0.5, cell[1] + 0.5
 
 
 def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.ndarray, known: np.ndarray,
@@ -766,20 +771,18 @@ def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool
     cfg = s.config
     radius = cfg.rock_seek_radius
     passed_over = [(x, y) for x, y, until in memory.rock_ignored if until > s.now] + memory.rocks_absent
-
-    def trip_goals(rock: tuple[float, float]) -> list[tuple[float, float] | None]:
-        return [goal for sought, goal in memory.rock_trips if math.dist(sought, rock) < radius]
-
-    rocks = [rock for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings)
-             if all(math.dist(rock, spot) >= cfg.rock_done_radius for spot in memory.collected)
-             and all(math.dist(rock, spot) >= radius for spot in passed_over)
-             and len(trip_goals(rock)) < cfg.rock_seek_trips]
-    for rock in sorted(rocks, key=lambda r: math.dist(r, s.position)):
-        earlier = [goal for goal in trip_goals(rock) if goal is not None]
+    candidates = []  # (distance [m], rock, goals of its earlier trips)
+    for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings):
+        trip_goals = [goal for sought, goal in memory.rock_trips if math.dist(sought, rock) < radius]
+        if (len(trip_goals) < cfg.rock_seek_trips
+                and all(math.dist(rock, spot) >= cfg.rock_done_radius for spot in memory.collected)
+                and all(math.dist(rock, spot) >= radius for spot in passed_over)):
+            candidates.append((math.dist(rock, s.position), rock, [goal for goal in trip_goals if goal is not None]))
+    for _, rock, earlier in sorted(candidates, key=lambda candidate: candidate[0]):
         goals = planning.disk_mask(cost.shape, [rock], radius) & np.isfinite(cost)
         goals &= ~planning.disk_mask(cost.shape, earlier, radius)
         cells = planning.shortest_path(cost, _rover_cell(s), goals) if goals.any() else None
-        memory.rock_trips.append((rock, None if cells is None else (cells[-1][0] + 0.5, cells[-1][1] + 0.5)))
+        memory.rock_trips.append((rock, None if cells is None else _centre(cells[-1])))
         if cells is not None:
             _set_path(memory, s, Mode.GOTO, cells)
             memory.sought_rock = rock
@@ -803,7 +806,7 @@ def _plan_revisit(memory: NavigationMemory, s: Situation, navigable: np.ndarray,
     goals[y, x] = True
     cells = planning.shortest_path(cost, _rover_cell(s), goals, target=(int(x), int(y)))
     if cells is None:
-        memory.finished_goals.append((x + 0.5, y + 0.5))
+        memory.finished_goals.append(_centre((int(x), int(y))))
         return False
     _set_path(memory, s, Mode.GOTO, cells)
     memory.revisiting = True
@@ -849,7 +852,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     goal = memory.goal
     if memory.mode is Mode.GOTO and not memory.revisiting and memory.sought_rock is None:
         frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
-        near = planning.disk_mask(frontier.shape, [(goal[0] + 0.5, goal[1] + 0.5)], 1.5)
+        near = planning.disk_mask(frontier.shape, [_centre(goal)], 1.5)
         if not (frontier & near).any():
             return False
     goals = np.zeros_like(navigable)
