@@ -426,27 +426,27 @@ def corridor(rig: Rig) -> None:
     _paint(rig.state, navigable)
 
 
-def test_stagnation_sends_the_rover_to_the_nearest_unexplored_ground():
-    rig = Rig()
-    corridor(rig)
-    _drove(rig, range(90, 112))
-    rig.state.worldmap.evidence[95:106, 126:131] = 0  # the east end is still unknown
+def _find_nothing(rig: Rig, x: float, **fields) -> None:
+    """Go to and fro about ``x`` for longer than stagnation_time, finding no new ground."""
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.0 + 0.5 * (i % 2))  # going to and fro, finding nothing
-    assert rig.mode is Mode.GOTO
-    goal = rig.state.navigation.goal
-    assert 111 + CONFIG.explore_radius <= goal[0] <= 125 and 95 <= goal[1] <= 105
-    path = rig.state.navigation.path
-    assert path[0][0] == pytest.approx(100.5, abs=1.0) and path[-1][0] == pytest.approx(goal[0] + 0.5)
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=x + 0.5 * (i % 2), **fields)
 
 
 def _goto_east_end(rig: Rig) -> None:
     corridor(rig)
     _drove(rig, range(90, 112))
     rig.state.worldmap.evidence[95:106, 126:131] = 0  # the east end is still unknown
-    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.0 + 0.5 * (i % 2))
+    _find_nothing(rig, 100.0)
     assert rig.mode is Mode.GOTO
+
+
+def test_stagnation_sends_the_rover_to_the_nearest_unexplored_ground():
+    rig = Rig()
+    _goto_east_end(rig)
+    goal = rig.state.navigation.goal
+    assert 111 + CONFIG.explore_radius <= goal[0] <= 125 and 95 <= goal[1] <= 105
+    path = rig.state.navigation.path
+    assert path[0][0] == pytest.approx(100.5, abs=1.0) and path[-1][0] == pytest.approx(goal[0] + 0.5)
 
 
 def _path_cells(rig: Rig) -> set[tuple[int, int]]:
@@ -550,8 +550,7 @@ def _stagnate_in_swept_corridor(rig: Rig, rock_sightings: int) -> None:
     _drove(rig, range(90, 131))
     for _ in range(rock_sightings):
         rig.state.worldmap.add_rock(92.0, 104.0)
-    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+    _find_nothing(rig, 120.0, sample_count=2)
 
 
 def test_a_located_rock_no_pickup_took_gets_a_trip_that_ends_in_an_approach():
@@ -580,8 +579,7 @@ def test_a_trip_that_finds_no_rock_at_its_end_drops_that_rock():
         assert rig.now < 100.0
     assert memory.rocks_absent == [pytest.approx((92.0, 104.0))]
     rig.now += CONFIG.rock_ignore_time  # long after the approach's ignore has run out
-    for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+    _find_nothing(rig, 120.0, sample_count=2)
     assert len(memory.rock_trips) == 1 and memory.sought_rock is None
 
 
