@@ -24,12 +24,12 @@ import cv2
 import numpy as np
 
 from rover.config import Config
-from rover.mission import MissionOptions, build_world, run_in_process
+from rover.sim.mission import MissionOptions, build_world, run_in_process
 from rover.perception import Perceiver, Pose
 from rover.recording import read_recording
 from rover.replay import read_frame
-from rover.simulator import RoverSim
-from rover.world import World
+from rover.sim.simulator import RoverSim
+from rover.sim.world import World
 
 REPO = Path(__file__).resolve().parent.parent
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)

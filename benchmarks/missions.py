@@ -1,6 +1,6 @@
 """Mission benchmark: whole autonomous runs over a set of seeds, as a markdown results table.
 
-Runs :func:`rover.mission.run_mission` on the Unity world (seeds 1..N; rover yaw and sample
+Runs :func:`rover.sim.mission.run_mission` on the Unity world (seeds 1..N; rover yaw and sample
 selection vary) and on generated worlds (world seeds 1..M), then writes the table to
 ``benchmarks/missions.md`` (and prints it) with the targets of issue 5 checked per row:
 Unity mapped >= 97 %, fidelity >= 90 %, 6/6 collected, home, <= 600 s, no stuck span > 20 s;
@@ -32,7 +32,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from rover.config import load_config
-from rover.mission import MissionOptions, run_mission
+from rover.sim.mission import MissionOptions, run_mission
 
 REPO = Path(__file__).resolve().parent.parent
 UDACITY = Path(os.environ.get("ROVER_UDACITY_DATA", REPO.parent / "shared" / "udacity"))

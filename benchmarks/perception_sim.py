@@ -1,7 +1,7 @@
 """Perception on the headless simulator's frames: render the Udacity recording's poses, map, score.
 
 The shipped thresholds and camera model must classify the stand-in's frames as they do the
-real ones. This renders every pose of ``test_dataset`` with ``rover.camera.Renderer`` in the
+real ones. This renders every pose of ``test_dataset`` with ``rover.sim.camera.Renderer`` in the
 Unity world, from the simulator's own camera mount (``SimParams``), and replays them like
 ``rover replay``, next to the real frames' score.
 
@@ -16,14 +16,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rover.camera import CameraPose, Renderer, camera_pose
+from rover.sim.camera import CameraPose, Renderer, camera_pose
 from rover.config import Config
-from rover.dynamics import BodyState, SimParams
+from rover.sim.dynamics import BodyState, SimParams
 from rover.perception import Perceiver, Pose, WorldMap, signed_angle
 from rover.recording import read_recording
 from rover.replay import read_frame
 from rover.supporting_functions import map_metrics
-from rover.world import unity_world
+from rover.sim.world import unity_world
 
 REPO = Path(__file__).resolve().parent.parent
 

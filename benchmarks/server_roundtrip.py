@@ -1,7 +1,7 @@
 """Telemetry round trips per second through a real ``rover drive`` with a simulator-faithful client.
 
 Starts ``rover drive --port 0`` as a subprocess, replays the Udacity test dataset's frames
-in lock-step through :class:`rover.legacy_client.LegacyClient` (fragmented, masked, N4
+in lock-step through :class:`rover.sim.legacy_client.LegacyClient` (fragmented, masked, N4
 strings) and prints the round-trip latency percentiles, the resulting frames per second and
 the drive process's CPU time per round trip over the timed frames (from /proc, so Linux only;
 start-up excluded), which is what a mission pays per frame on the controller's side.
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rover.legacy_client import LegacyClient
+from rover.sim.legacy_client import LegacyClient
 from rover.recording import frame_telemetry, read_recording
 
 REPO = Path(__file__).resolve().parent.parent

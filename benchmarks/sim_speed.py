@@ -21,10 +21,10 @@ import time
 import cv2
 import numpy as np
 
-from rover.camera import camera_pose
-from rover.mission import MissionOptions, build_world, run_mission
-from rover.simulator import RoverSim
-from rover.world import generate_world
+from rover.sim.camera import camera_pose
+from rover.sim.mission import MissionOptions, build_world, run_mission
+from rover.sim.simulator import RoverSim
+from rover.sim.world import generate_world
 
 
 def time_calls(function, count: int) -> tuple[np.ndarray, float]:

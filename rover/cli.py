@@ -18,8 +18,8 @@ SUBCOMMANDS = {
     "drive": ("rover.drive_rover", "serve the simulator: drive the rover autonomously"),
     "replay": ("rover.replay", "run perception over a recorded dataset and score the map"),
     "calibrate": ("rover.calibrate", "find the perspective source points in a grid image"),
-    "sim": ("rover.simulator_cli", "run the headless simulator against a running controller"),
-    "mission": ("rover.mission", "a whole autonomous run on the headless simulator, with a report"),
+    "sim": ("rover.sim.cli", "run the headless simulator against a running controller"),
+    "mission": ("rover.sim.mission", "a whole autonomous run on the headless simulator, with a report"),
     "config": ("rover.config_cli", "show the effective configuration"),
 }
 

@@ -1,4 +1,5 @@
-"""Shared fixtures. The Udacity data is found through ROVER_UDACITY_DATA (default ../shared/udacity).
+"""Shared fixtures. The data is found through ROVER_UDACITY_DATA (default ../shared/udacity),
+ROVER_UNITY_DATA (default ../shared/unity) and ROVER_RECORDINGS (default ../shared/recordings).
 
 Tests that need it skip with a clear reason when it is missing; with ROVER_REQUIRE_DATA=1
 (as .ci/run sets) a missing data set fails them instead, so CI cannot pass on skips.
@@ -14,11 +15,12 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 UDACITY = Path(os.environ.get("ROVER_UDACITY_DATA", REPO.parent / "shared" / "udacity"))
 UNITY = Path(os.environ.get("ROVER_UNITY_DATA", UDACITY.parent / "unity"))
+RECORDINGS = Path(os.environ.get("ROVER_RECORDINGS", UDACITY.parent / "recordings"))
 
 
 def _need(path: Path, what: str) -> Path:
     if not path.exists():
-        message = f"{what} not found at {path} (set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)"
+        message = f"{what} not found at {path} (set ROVER_UDACITY_DATA / ROVER_UNITY_DATA / ROVER_RECORDINGS)"
         if os.environ.get("ROVER_REQUIRE_DATA") == "1":
             pytest.fail(message)
         pytest.skip(message)
@@ -48,3 +50,9 @@ def ground_truth_path(calibration_dir) -> Path:
 @pytest.fixture(scope="session")
 def unity_dir() -> Path:
     return _need(UNITY, "Unity world data")
+
+
+@pytest.fixture(scope="session")
+def recordings_dir() -> Path:
+    """The real Unity recordings: one folder each, with robot_log.csv and IMG/."""
+    return _need(RECORDINGS, "real Unity recordings")

@@ -13,11 +13,11 @@ import pytest
 
 from rover.config import Config
 from rover.controller import Controller
-from rover.decision import Mode
-from rover.dynamics import SimParams
-from rover.simulator import RoverSim
+from rover.state import Mode
+from rover.sim.dynamics import SimParams
+from rover.sim.simulator import RoverSim
 from rover.supporting_functions import map_metrics
-from rover.world import generate_world
+from rover.sim.world import generate_world
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from rover.camera import _TO_OPENCV, CameraModel, CameraPose, Renderer, _running_min, body_rotation, camera_pose
+from rover.sim.camera import _TO_OPENCV, CameraModel, CameraPose, Renderer, _running_min, body_rotation, camera_pose
 from rover.config import PerceptionConfig
-from rover.dynamics import BodyState, SimParams, settle
+from rover.sim.dynamics import BodyState, SimParams, settle
 from rover.perception import color_thresh
-from rover.world import World, flat_world, unity_world
+from rover.sim.world import World, flat_world, unity_world
 
 PARAMS = SimParams()
 PERCEPTION = PerceptionConfig()

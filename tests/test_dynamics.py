@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rover.dynamics import (BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn,
+from rover.sim.dynamics import (BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn,
                             transition)
-from rover.world import flat_world
+from rover.sim.world import flat_world
 
 PARAMS = SimParams()
 DT = PARAMS.physics_dt

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import websocket
 
-from rover.legacy_client import FRAGMENT_BYTES, LegacyClient, LegacyProtocolError, text_frames
+from rover.sim.legacy_client import FRAGMENT_BYTES, LegacyClient, LegacyProtocolError, text_frames
 
 WS_GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 

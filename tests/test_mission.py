@@ -11,8 +11,8 @@ import cv2
 import pytest
 
 from rover.config import ConfigError, load_config
-from rover.dynamics import BodyState, Control
-from rover.mission import MissionOptions, MissionTracker, run_mission
+from rover.sim.dynamics import BodyState, Control
+from rover.sim.mission import MissionOptions, MissionTracker, run_mission
 
 REPORT_KEYS = {"world", "seed", "sim_time_s", "wall_time_s", "frames", "mapped_pct", "fidelity_pct",
                "samples_total", "samples_located", "samples_collected", "returned_home",

@@ -263,7 +263,7 @@ def test_encode_command_pickup_and_bad_values():
 
 def test_replies_follow_the_culture_the_telemetry_was_written_in():
     from rover.protocol import position_culture
-    from rover.simulator import parse_dotnet_float
+    from rover.sim.simulator import parse_dotnet_float
 
     assert position_culture("99,6700;85,5890") == "de"
     assert position_culture("99.6700;85.5890") == "en"
@@ -280,8 +280,8 @@ def test_replies_follow_the_culture_the_telemetry_was_written_in():
 def test_controller_answers_a_german_simulator_in_its_culture():
     from rover.config import Config
     from rover.controller import Controller
-    from rover.simulator import RoverSim
-    from rover.world import flat_world
+    from rover.sim.simulator import RoverSim
+    from rover.sim.world import flat_world
 
     sim = RoverSim(flat_world(), culture="de")
     telemetry, _ = sim.reset(seed=0)

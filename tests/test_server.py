@@ -1,7 +1,7 @@
 """`rover drive` over real sockets: a simulator-faithful client against the maintained socketio 5 server.
 
 The server runs as a real ``rover drive --port 0`` subprocess (the port it picked is read
-from its log), the client is :class:`rover.legacy_client.LegacyClient`, which behaves like
+from its log), the client is :class:`rover.sim.legacy_client.LegacyClient`, which behaves like
 the Unity simulator's Socket.IO v2 client (no ``40``, client pings, 1016-byte fragments).
 """
 
@@ -31,10 +31,10 @@ from hypothesis import strategies as st
 
 from rover.config import Config
 from rover.controller import Controller, guard_pickup
-from rover.legacy_client import FRAGMENT_BYTES, LegacyClient
+from rover.sim.legacy_client import FRAGMENT_BYTES, LegacyClient
 from rover.protocol import Command, parse_telemetry
 from rover.recording import frame_telemetry, read_recording
-from rover.simulator import parse_dotnet_float
+from rover.sim.simulator import parse_dotnet_float
 
 COMMAND_KEYS = {"throttle", "brake", "steering_angle", "inset_image1", "inset_image2"}
 SAFE_REPLY = {"throttle": "0.0000", "brake": "1.0000", "steering_angle": "0.0000"}

@@ -8,10 +8,10 @@ import time
 
 import pytest
 
-from rover.mission import DriveProcess
-from rover.sim_client import SimClient
-from rover.simulator import RoverSim
-from rover.world import flat_world
+from rover.sim.mission import DriveProcess
+from rover.sim.sim_client import SimClient
+from rover.sim.simulator import RoverSim
+from rover.sim.world import flat_world
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from rover.protocol import TELEMETRY_FIELDS, parse_telemetry
-from rover.simulator import CommandDropped, RoverSim, Sample, parse_dotnet_float
-from rover.world import flat_world
+from rover.sim.simulator import CommandDropped, RoverSim, Sample, parse_dotnet_float
+from rover.sim.world import flat_world
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rover.dynamics import SimParams, blocked_points, footprint
-from rover.world import UNITY_START, generate_world, load_heights, load_spawn_points, unity_world
+from rover.sim.dynamics import SimParams, blocked_points, footprint
+from rover.sim.world import UNITY_START, generate_world, load_heights, load_spawn_points, unity_world
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rover.world import World
+from rover.sim.world import World
 
 
 @dataclass(frozen=True)

@@ -32,9 +32,9 @@ import numpy as np
 from tqdm import tqdm
 
 from rover.config import Config, ConfigError, config_to_toml, load_config
-from rover.simulator import RoverSim
+from rover.sim.simulator import RoverSim
 from rover.supporting_functions import map_metrics
-from rover.world import World, generate_world, unity_world
+from rover.sim.world import World, generate_world, unity_world
 
 log = logging.getLogger(__name__)
 
@@ -311,7 +311,7 @@ def run_mission(options: MissionOptions) -> dict:
         if options.in_process:
             run_in_process(sim, drive.controller, on_frame, options.wall_limit)
         else:
-            from rover.sim_client import SimClient
+            from rover.sim.sim_client import SimClient
 
             drive.wait_ready()
             try:

@@ -28,7 +28,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from rover.world import FLAT_TOLERANCE, World
+from rover.sim.world import FLAT_TOLERANCE, World
 
 SKY_TOP = (112, 106, 104)  # RGB at the top of the level view
 SKY_HORIZON = (138, 131, 127)  # RGB at the horizon
@@ -299,7 +299,7 @@ class Renderer:
 
 
 def camera_pose(body, params) -> CameraPose:
-    """Where RecordCam is for a :class:`rover.dynamics.BodyState` under ``params`` (SimParams)."""
+    """Where RecordCam is for a :class:`rover.sim.dynamics.BodyState` under ``params`` (SimParams)."""
     offset = body_rotation(body.pitch, body.roll) @ np.array([params.camera_ahead, 0.0, params.camera_up])
     yaw = math.radians(body.yaw)
     c, s = math.cos(yaw), math.sin(yaw)

@@ -22,7 +22,7 @@ command its handler would throw on (values not strings, "nan", bad base64 insets
 advances the frame and counts the drop in ``info["dropped_commands"]``; an event it has no
 handler for changes nothing (``info["ignored_events"]``). ``terminated`` is True only when the
 rover is frozen for good by a pickup requested away from a sample (the simulator's
-null-objective bug). Time limits belong to the caller (see :mod:`rover.mission`).
+null-objective bug). Time limits belong to the caller (see :mod:`rover.sim.mission`).
 
 Choices where the real simulator's timing is not reproducible: the command received in an
 exchange is applied before the frame's physics, so the telemetry answering it echoes that
@@ -39,11 +39,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rover.camera import CameraModel, CameraPose, Renderer, camera_pose
-from rover.dynamics import BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn, transition
+from rover.sim.camera import CameraModel, CameraPose, Renderer, camera_pose
+from rover.sim.dynamics import BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn, transition
 from rover.protocol import encode_telemetry
 from rover.supporting_functions import encode_jpeg_b64
-from rover.world import World
+from rover.sim.world import World
 
 COMMAND_EVENTS = ("data", "manual", "pickup", "fixed_turn", "open")
 _BASE64_TEXT = re.compile(r"[A-Za-z0-9+/]*={0,2}")

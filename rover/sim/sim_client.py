@@ -14,8 +14,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from rover.legacy_client import LegacyClient, LegacyProtocolError
-from rover.simulator import RoverSim
+from rover.sim.legacy_client import LegacyClient, LegacyProtocolError
+from rover.sim.simulator import RoverSim
 
 log = logging.getLogger(__name__)
 

@@ -8,9 +8,9 @@ import logging
 import cv2
 
 from rover.config import ConfigError
-from rover.mission import MissionOptions, add_world_arguments, build_world
-from rover.sim_client import SimClient
-from rover.simulator import RoverSim
+from rover.sim.mission import MissionOptions, add_world_arguments, build_world
+from rover.sim.sim_client import SimClient
+from rover.sim.simulator import RoverSim
 
 log = logging.getLogger(__name__)
 
