@@ -36,16 +36,12 @@ def moving(world, speed, yaw=0.0):
     return replace(at_rest(world, yaw), vx=speed * math.cos(rad), vz=speed * math.sin(rad))
 
 
-@pytest.mark.parametrize("low, high, accel", [(0.0, 1.0, 0.85), (1.0, 2.0, 0.78), (2.0, 3.0, 0.71),
-                                              (3.0, 4.0, 0.60), (4.0, 4.8, 0.45)])
-def test_full_throttle_acceleration_follows_the_measured_bands(world, low, high, accel):
-    state = moving(world, low + 0.05)
-    steps = 0
-    while state.horizontal_speed < high - 0.05:
-        state = transition(state, Control(throttle=1.0), PARAMS, world, DT)
-        steps += 1
-    measured = (state.horizontal_speed - (low + 0.05)) / (steps * DT)
-    assert measured == pytest.approx(accel, rel=0.05)
+@pytest.mark.parametrize("throttle, speed", [(1.0, 0.5), (1.0, 4.0), (0.3, 1.5), (0.6, 3.0)])
+def test_acceleration_is_the_fitted_law_per_throttle_and_speed(world, throttle, speed):
+    state = transition(moving(world, speed), Control(throttle=throttle), PARAMS, world, DT)
+    expected = PARAMS.drive_accel_per_throttle * throttle - PARAMS.drive_drag_per_speed * speed
+    assert (state.horizontal_speed - speed) / DT == pytest.approx(expected, rel=1e-6)
+    assert expected == pytest.approx(0.887 * throttle - 0.068 * speed, abs=0.03)  # sim-facts §10
 
 
 def test_speed_saturates_at_five_forward_and_two_in_reverse(world):
@@ -60,24 +56,28 @@ def test_negative_throttle_at_speed_cuts_to_the_reverse_cap_at_once(world):
     assert state.horizontal_speed == pytest.approx(2.0, abs=0.01)
 
 
-def test_coasting_decelerates_at_the_measured_rate(world):
-    state = run(world, moving(world, 5.0), Control(), 2.0)
-    assert (5.0 - state.horizontal_speed) / 2.0 == pytest.approx(0.28, rel=0.02)
+def test_coasting_drag_grows_with_speed(world):
+    decel = {speed: (speed - run(world, moving(world, speed), Control(), 1.0).horizontal_speed) for speed in (1.0, 4.5)}
+    assert decel[1.0] == pytest.approx(0.058, rel=0.05)  # sim-facts §10: 0.045-0.115 at 0.4-2 m/s
+    assert decel[4.5] == pytest.approx(0.058 * 4.5, rel=0.05)  # 0.296 at 4-5 m/s
 
 
-def test_full_brake_stops_at_the_friction_limit_and_does_not_reverse(world):
-    state = run(world, moving(world, 4.0), Control(brake=1.0), 0.5)
-    assert (4.0 - state.horizontal_speed) / 0.5 == pytest.approx(PARAMS.brake_decel, rel=0.02)
-    assert run(world, state, Control(brake=10.0), 2.0).horizontal_speed == 0.0
+def test_brakes_level_off_near_the_measured_deceleration_and_do_not_reverse(world):
+    at = {brake: (3.0 - run(world, moving(world, 3.0), Control(brake=brake), 0.2).horizontal_speed) / 0.2
+          for brake in (0.2, 1.0, 10.0)}
+    assert at[1.0] == pytest.approx(2.68, rel=0.1)  # sim-facts §10: 2.68 m/s^2 at brake 1
+    assert at[10.0] == pytest.approx(at[1.0], rel=0.01)
+    assert at[0.2] < at[1.0]
+    assert run(world, moving(world, 3.0), Control(brake=10.0), 2.0).horizontal_speed == 0.0
 
 
-@pytest.mark.parametrize("speed, steer, observed", [(5.0, 15.0, 34.7), (4.0, -15.0, -39.0)])
-def test_yaw_rate_is_the_kinematic_bicycle_with_the_steering_law(world, speed, steer, observed):
-    cruise = Control(throttle=0.0 if speed < 5 else 1.0, brake=0.0, steer=steer)
+@pytest.mark.parametrize("speed, steer, bicycle", [(5.0, 15.0, 34.7), (4.0, -15.0, -39.0)])
+def test_yaw_rate_at_speed_is_a_share_of_the_kinematic_bicycle(world, speed, steer, bicycle):
     state = moving(world, speed, yaw=90.0)
-    after = transition(state, replace(cruise, throttle=1.0), PARAMS, world, DT)
+    after = transition(state, Control(throttle=1.0, steer=steer), PARAMS, world, DT)
     rate = ((after.yaw - state.yaw + 180) % 360 - 180) / DT
-    assert rate == pytest.approx(observed, rel=0.03)
+    assert rate == pytest.approx(PARAMS.steer_yaw_ratio * bicycle, rel=0.03)  # sim-facts §2's bicycle values
+    assert 0.84 <= PARAMS.steer_yaw_ratio <= 0.97  # sim-facts §10: observed / bicycle 0.84-0.95
 
 
 def test_negative_throttle_doubles_the_wheel_angle(world):

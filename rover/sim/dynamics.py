@@ -26,12 +26,22 @@ class SimParams:
     physics_dt: float = 0.02  # [s] Unity fixed timestep
     max_forward_speed: float = 5.0  # [m/s] moveSpeed
     max_reverse_speed: float = 2.0  # [m/s] maxReverseSpeed, the cap whenever throttle < 0
-    # Measured acceleration at throttle 1 on flat ground: (upper edge of speed band [m/s], accel [m/s^2]).
-    accel_bands: tuple[tuple[float, float], ...] = (
-        (1.0, 0.85), (2.0, 0.78), (3.0, 0.71), (4.0, 0.60), (4.8, 0.45), (math.inf, 0.30))  # last band [E]
-    traction_limit: float = 4.0  # [m/s^2] [E] most the tyres transmit, drive or brake
-    coast_decel: float = 0.28  # [m/s^2] measured, throttle = brake = 0
-    brake_decel: float = 4.0  # [m/s^2] [E] friction-limited, reached at brake >= 1, proportional below
+    # Drive laws, fitted on every recording together (python -m rover.sim.compare_dynamics, which prints
+    # them per recording beside these). With throttle or brake non-zero: a = accel_per_throttle * throttle
+    # - drag_per_speed * v [m/s^2]; sim-facts §10's pooled fit, within the per-recording fits (0.85-0.93,
+    # 0.057-0.079). The motor alone would give 4 x 25 N m / 0.1485 m / 750 kg = 0.90 (sim-facts §2).
+    drive_accel_per_throttle: float = 0.887  # [m/s^2]
+    drive_drag_per_speed: float = 0.068  # [1/s]
+    reverse_accel_per_throttle: float = 0.75  # [m/s^2] throttle < 0: per-recording fits 0.63-0.95
+    coast_drag_per_speed: float = 0.058  # [1/s] throttle = brake = 0: a = -0.058 v; fits 0.056-0.072
+    # Brakes add min(gain * brake, limit) [m/s^2]: the gain minimised the 1 s braking rollout errors on all
+    # recordings (3.4, what 4 x 100 N m of torque would give, left light braking too weak); the limit puts
+    # the deceleration at brake 1, drag included, within 10% of ancabilloni's 2.94 and rimoune's 2.48.
+    brake_gain: float = 6.0  # [m/s^2 per unit brake]
+    brake_limit: float = 2.5  # [m/s^2]
+    # Steering at speed turns less than the kinematic bicycle: observed / model 0.85-0.97 by recording
+    # and speed band; 0.93 gave the smallest 1 s yaw errors (0.87 and 0.90 were tried).
+    steer_yaw_ratio: float = 0.93
     max_steer: float = 15.0  # [deg] maxSteering; commands are clamped to +-this
     wheel_angle_at_rest: float = 15.0  # [deg] front wheel angle at full steer, standstill
     wheel_angle_at_top_speed: float = 5.0  # [deg] ... at max_forward_speed
@@ -67,8 +77,10 @@ class SimParams:
     def __post_init__(self):
         if self.physics_dt <= 0:
             raise ValueError(f"physics_dt must be positive, got {self.physics_dt}")
-        if any(b[1] < 0 for b in self.accel_bands):
-            raise ValueError("accel_bands must be non-negative")
+        for name in ("drive_accel_per_throttle", "drive_drag_per_speed", "reverse_accel_per_throttle",
+                     "coast_drag_per_speed", "brake_gain", "brake_limit", "steer_yaw_ratio"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
 
     @property
     def pickup_duration(self) -> float:
@@ -126,12 +138,19 @@ def reported_speed(state: BodyState, params: SimParams) -> float:
     return -speed if forward < 0 else speed
 
 
-def drive_acceleration(speed: float, params: SimParams) -> float:
-    """Acceleration [m/s^2] at throttle 1 for a ground speed [m/s], from the measured bands."""
-    for upper, accel in params.accel_bands:
-        if speed < upper:
-            return accel
-    return params.accel_bands[-1][1]
+def brake_deceleration(brake: float, params: SimParams) -> float:
+    """[m/s^2] deceleration the brakes add at a brake command: proportional, levelling off at the limit."""
+    return min(params.brake_gain * max(brake, 0.0), params.brake_limit)
+
+
+def longitudinal_speed(v: float, control: Control, params: SimParams, dt: float) -> float:
+    """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps."""
+    if not control.motor_input:
+        return v * max(1.0 - params.coast_drag_per_speed * dt, 0.0)
+    per_throttle = params.drive_accel_per_throttle if control.throttle >= 0 else params.reverse_accel_per_throttle
+    new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v) * dt
+    stopping = brake_deceleration(control.brake, params) * dt
+    return math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
 
 
 def front_wheel_angle(speed: float, control: Control, params: SimParams) -> float:
@@ -140,6 +159,12 @@ def front_wheel_angle(speed: float, control: Control, params: SimParams) -> floa
     full = params.wheel_angle_at_rest + (params.wheel_angle_at_top_speed - params.wheel_angle_at_rest) * t
     angle = full * control.steer / params.max_steer
     return 2.0 * angle if control.throttle < 0 else angle
+
+
+def bicycle_yaw_rate(speed: float, control: Control, params: SimParams) -> float:
+    """[deg/s] kinematic-bicycle yaw rate v tan(delta) / wheelbase with the front-wheel law."""
+    delta = math.radians(front_wheel_angle(speed, control, params))
+    return math.degrees(speed * math.tan(delta) / params.wheelbase)
 
 
 @functools.lru_cache(maxsize=8)
@@ -230,29 +255,18 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         turning = False
     yaw = state.yaw
     if turning:
-        speed = math.sqrt(speed_sq)
-        slower = max(speed - params.coast_decel * dt, 0.0)
-        scale = slower / speed if speed > 0 else 0.0
+        scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
         vx, vz = state.vx * scale, state.vz * scale
         yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
         long_accel = 0.0
     else:
         heading = math.radians(yaw)
         v = state.vx * math.cos(heading) + state.vz * math.sin(heading)
-        if control.motor_input:
-            drive = control.throttle * drive_acceleration(abs(v), params)
-            drive = max(-params.traction_limit, min(params.traction_limit, drive))
-            new_v = v + drive * dt
-            stopping = min(control.brake, 1.0) * params.brake_decel * dt if control.brake > 0 else 0.0
-            if stopping:
-                new_v = math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
-        else:
-            new_v = math.copysign(max(abs(v) - params.coast_decel * dt, 0.0), v)
+        new_v = longitudinal_speed(v, control, params, dt)
         cap = params.max_forward_speed if control.throttle >= 0 else params.max_reverse_speed
         new_v = max(-cap, min(cap, new_v))
         long_accel = (new_v - v) / dt
-        delta = math.radians(front_wheel_angle(new_v, control, params))
-        yaw = (yaw + math.degrees(new_v * math.tan(delta) / params.wheelbase) * dt) % 360.0
+        yaw = (yaw + params.steer_yaw_ratio * bicycle_yaw_rate(new_v, control, params) * dt) % 360.0
         heading = math.radians(yaw)
         vx, vz = new_v * math.cos(heading), new_v * math.sin(heading)
     x, z = state.x + vx * dt, state.z + vz * dt

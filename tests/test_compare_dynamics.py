@@ -1,0 +1,79 @@
+"""The simulator's drive laws against real Unity recordings (rover.sim.compare_dynamics)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from rover.recording import read_recording
+from rover.sim.compare_dynamics import (CLASSES, dynamics_figures, fit_laws, frame_aligned, frame_time,
+                                        interval_samples, load_log, windows)
+from rover.sim.dynamics import SimParams
+
+PARAMS = SimParams()
+EVERY = 2  # roll out every 2nd window: the suite stays fast, the figures stay representative
+RECORDINGS = ("Chesterfun", "ancabilloni", "hmirzaei", "mnbf9rca", "rimoune")
+
+
+@pytest.fixture(scope="module")
+def figures(recordings_dir, dataset_dir):
+    paths = [recordings_dir / name for name in RECORDINGS] + [dataset_dir]
+    return {path.name: dynamics_figures(path, PARAMS, every=EVERY) for path in paths}
+
+
+def test_frame_time_reads_the_millisecond_timestamp_of_the_image_name():
+    assert frame_time("robocam_2018_01_21_18_03_30_807.jpg") - frame_time("robocam_2018_01_21_18_03_30_740.jpg") \
+        == pytest.approx(0.067, abs=1e-6)
+    with pytest.raises(ValueError):
+        frame_time("camera_2018_01_21_18_03_30_807.jpg")
+
+
+def test_every_row_is_rolled_out_or_counted_with_its_reason(recordings_dir):
+    directory = recordings_dir / "ancabilloni"
+    log = frame_aligned(load_log(directory))
+    found, _, _ = windows(log, PARAMS)
+    assert found.skipped["corrupt_row"] == 1  # the header line where the second take was appended
+    assert found.skipped["take_boundary"] > 0 and found.skipped["duplicate_timestamp"] > 0
+    assert len(found.starts) + sum(found.skipped.values()) == read_recording(directory).rows - 1  # last row: no speed
+    assert set(found.classes) <= set(CLASSES)
+
+
+def test_laws_fitted_from_a_recording_match_the_measured_facts(recordings_dir):
+    fitted = fit_laws(interval_samples(frame_aligned(load_log(recordings_dir / "hmirzaei")), PARAMS), PARAMS)
+    assert fitted["drive"]["accel_per_throttle"] == pytest.approx(0.887, abs=0.06)  # sim-facts §10
+    assert fitted["drive"]["drag_per_speed"] == pytest.approx(0.068, abs=0.015)
+    assert fitted["coasting"]["drag_per_speed"] == pytest.approx(0.058, abs=0.01)
+    assert fitted["turn_in_place_rate"]["deg_per_s"] == pytest.approx(45.0, abs=0.5)
+
+
+def test_drive_laws_follow_unity_within_the_targets_on_every_recording(figures):
+    for name, result in figures.items():
+        rollout = result["rollout_1s"]
+        for kind in ("accelerating", "steering", "turn_in_place"):
+            if rollout[kind]["n"] == 0:
+                continue
+            assert rollout[kind]["speed_err_median"] <= 0.03, (name, kind, rollout[kind])
+        for kind in ("accelerating", "coasting", "steering"):
+            if rollout[kind]["n"] >= 20:
+                assert rollout[kind]["speed_err_p90"] <= 0.14, (name, kind, rollout[kind])
+        assert rollout["accelerating"]["yaw_err_median_deg"] <= 0.5, name
+        if rollout["coasting"]["n"] >= 20:
+            assert rollout["coasting"]["speed_err_median"] <= 0.03, name
+
+
+def test_brake_one_decelerates_within_ten_percent_of_unity(figures):
+    measured = {name: r["brake_decel_at_1"] for name, r in figures.items() if r["brake_decel_at_1"]["n"]}
+    assert len(measured) >= 2
+    for name, brake in measured.items():
+        assert brake["sim"] == pytest.approx(brake["real"], rel=0.10), name
+
+
+def test_braking_and_steering_yaw_stay_at_their_measured_best(figures):
+    """Not at the issue's targets (see the README): guards against getting worse."""
+    for name, result in figures.items():
+        braking = result["rollout_1s"]["braking"]
+        if braking["n"] >= 5:
+            assert braking["speed_err_median"] <= 0.2, name
+        steering = result["rollout_1s"]["steering"]
+        assert math.isnan(steering["yaw_err_median_deg"]) or steering["yaw_err_median_deg"] <= 1.2, name
