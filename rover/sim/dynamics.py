@@ -1,10 +1,10 @@
 """Rover physics: the simulator's command handling and motion as a pure step function.
 
 The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour cannot be
-reproduced analytically (sim-facts §8), so this model follows what was measured instead: the
-acceleration table by speed band, the coasting deceleration, the speed caps, the steering law
-with a kinematic bicycle yaw rate, and the exact turn-in-place and fixed-turn rules read from
-the C# sources. Walls and boulders stop the body on contact. :func:`transition` advances one
+reproduced analytically (sim-facts §8), so this model follows what was measured instead: drive,
+coasting and brake laws and a share of the kinematic bicycle's yaw rate, all fitted on the real
+recordings (rover.sim.compare_dynamics), the speed caps, and the exact turn-in-place and
+fixed-turn rules read from the C# sources. Walls and boulders stop the body on contact. :func:`transition` advances one
 physics step (0.02 s) and returns a new :class:`BodyState`; nothing is mutated.
 """
 
