@@ -39,9 +39,10 @@ class SimParams:
     # the deceleration at brake 1, drag included, within 10% of ancabilloni's 2.94 and rimoune's 2.48.
     brake_gain: float = 6.0  # [m/s^2 per unit brake]
     brake_limit: float = 2.5  # [m/s^2]
-    # Steering at speed turns less than the kinematic bicycle: observed / model 0.85-0.97 by recording
-    # and speed band; 0.93 gave the smallest 1 s yaw errors (0.87 and 0.90 were tried).
-    steer_yaw_ratio: float = 0.93
+    # Steering at speed turns less than the kinematic bicycle: observed / model 0.82-0.97 frame to frame
+    # by recording and speed band; over 1 s rollouts 0.96 gave the smallest worst-recording yaw error
+    # (median 0.72 deg; 0.87, 0.90, 0.93 and 0.98 were tried: 0.93, 1.03, 1.03 and 0.76 deg).
+    steer_yaw_ratio: float = 0.96
     max_steer: float = 15.0  # [deg] maxSteering; commands are clamped to +-this
     wheel_angle_at_rest: float = 15.0  # [deg] front wheel angle at full steer, standstill
     wheel_angle_at_top_speed: float = 5.0  # [deg] ... at max_forward_speed
