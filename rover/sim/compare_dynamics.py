@@ -5,14 +5,20 @@ for one second, and the simulated speed and yaw are compared with the logged one
 the drive laws are fitted straight from the recording (finite differences between frames), so a
 table can show our laws next to what the recording says.
 
+Usage: ``python -m rover.sim.compare_dynamics [RECORDING ...]`` prints one row per recording;
+:func:`dynamics_figures` gives the figures to benchmarks/sim_vs_real.py.
+
 Time base. Recorded poses advance in whole 0.02 s physics steps (sim-facts §10) while the file-name
 timestamps are wall-clock times with a few ms of jitter. Between two frames where the rover moves
 (mean |speed| >= ``TIMING_SPEED``) the step count is the whole number that explains the distance
 covered at the logged speeds; elsewhere it is counted from the timestamps, relative to the last such
 frame, so rounding errors do not add up.
 
-Each window's class, from the commands of the rows it holds (the command of row m acts from frame
-m to frame m + 1, as Unity applies a stored command in the physics steps after it), first match:
+Rows are first re-paired (:func:`frame_aligned`): Unity logs a frame's speed one frame late, beside
+the command its physics just used, so after the re-pairing row m holds the speed at its pose and the
+command that moved the rover on to pose m + 1; a rollout holds each row's command until the next.
+
+Each window's class, from the commands of the rows it holds, first match:
 
 - ``braking``: some row has brake > 0 while its logged |speed| >= ``MOVING_SPEED``;
 - ``turn_in_place``: the simulator's turn-in-place condition holds at the first row (steer != 0,
@@ -24,7 +30,8 @@ m to frame m + 1, as Unity applies a stored command in the physics steps after i
 A window at rest with no command is ``at_rest`` and left out. Windows are also left out, and
 counted by reason, when they cross a corrupt or unreadable row (``take_boundary``: ancabilloni's
 log holds a header line where a second take was appended), a duplicate timestamp, a time gap or a
-step back in time, a teleport (a position or yaw change no motion explains), a row with an
+step back in time, a ``pose_jump`` (a position or yaw change no drive explains: a teleport, or a
+collision that spins the rover, as on mnbf9rca's wall climbs), a row with an
 implausible field, or ground that is not flat (logged pitch or roll beyond ``MAX_TILT``: the Unity
 floor is flat, so a tilted rover is on a wall's slope or a rock, which is contact, not a drive law),
 and when less than a second of clean log follows (``end_of_log``).
@@ -59,8 +66,8 @@ MOVING_SPEED = 0.3  # [m/s] |speed| from which the rover counts as moving (turn 
 TIMING_SPEED = 0.5  # [m/s] mean |speed| from which displacement fixes an interval's step count
 MAX_GAP = 0.25  # [s] longer frame intervals are time gaps
 MAX_TILT = 3.0  # [deg] |pitch| or |roll| beyond this: not on flat floor
-TELEPORT_SLACK = 0.05  # [m] distance beyond what the logged speeds explain that makes a teleport
-TELEPORT_YAW_RATE = 90.0  # [deg/s] yaw change faster than this (2x turn in place) makes a teleport
+JUMP_SLACK = 0.05  # [m] distance beyond what the logged speeds explain that makes a pose jump
+JUMP_YAW_RATE = 90.0  # [deg/s] yaw change faster than this (2x turn in place) makes a pose jump
 PHASE_WINDOW = 30  # [intervals] either side, to find the clock phase from
 BRAKE_RUN = 0.2  # [s] shortest run of brake-1 frames that the deceleration at brake 1 is measured on
 
@@ -160,8 +167,8 @@ def interval_faults(log: Log) -> np.ndarray:
     unreadable = np.asarray(log.unreadable_rows, np.int64)
     crosses = np.searchsorted(unreadable, log.row[1:]) > np.searchsorted(unreadable, log.row[:-1])
     faults = np.full(len(dt), "", dtype=object)
-    faults[turned > TELEPORT_YAW_RATE * np.maximum(dt, 0.02) + 1.0] = "teleport"
-    faults[moved > (fastest + 1.0) * np.maximum(dt, 0.02) + TELEPORT_SLACK] = "teleport"
+    faults[turned > JUMP_YAW_RATE * np.maximum(dt, 0.02) + 1.0] = "pose_jump"
+    faults[moved > (fastest + 1.0) * np.maximum(dt, 0.02) + JUMP_SLACK] = "pose_jump"
     faults[(dt > MAX_GAP) | (dt < 0)] = "time_gap"
     faults[dt == 0] = "duplicate_timestamp"
     faults[crosses] = "take_boundary"
