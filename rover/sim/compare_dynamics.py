@@ -11,8 +11,8 @@ Usage: ``python -m rover.sim.compare_dynamics [RECORDING ...]`` prints one row p
 Time base. Recorded poses advance in whole 0.02 s physics steps (sim-facts §10) while the file-name
 timestamps are wall-clock times with a few ms of jitter. Between two frames where the rover moves
 (mean |speed| >= ``TIMING_SPEED``) the step count is the whole number that explains the distance
-covered at the logged speeds; elsewhere it is counted from the timestamps, relative to the last such
-frame, so rounding errors do not add up.
+covered at the logged speeds; elsewhere it is counted from the timestamps at the clock phase that
+the moving frames nearby show (:func:`frame_steps`).
 
 Rows are first re-paired (:func:`frame_aligned`): Unity logs a frame's speed one frame late, beside
 the command its physics just used, so after the re-pairing row m holds the speed at its pose and the
@@ -281,7 +281,7 @@ def windows(log: Log, params: SimParams) -> tuple[Windows, np.ndarray, np.ndarra
         jump = next((fault for fault in intervals[start:min(end + 1, len(log) - 1)] if fault), "")
         fault = next((fault for fault in rows[start:end + 1] if fault), "")
         if jump or fault:
-            skipped[jump or fault] += 1
+            skipped[str(jump or fault)] += 1
             continue
         if end >= len(log) or abs(log.t[end] - log.t[start] - HORIZON) > HORIZON_TOLERANCE:
             skipped["end_of_log"] += 1
