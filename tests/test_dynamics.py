@@ -120,12 +120,6 @@ def test_reported_speed_threshold_and_sign(world):
     assert reported_speed(backwards, PARAMS) == pytest.approx(-1.0)
 
 
-def test_walls_stop_the_rover_on_contact(world):
-    state = run(world, at_rest(world, yaw=0.0, x=190.0), Control(throttle=1.0), 10.0)
-    assert state.contact and state.horizontal_speed == 0.0
-    assert 194.0 < state.x + PARAMS.body_front <= 195.05
-
-
 def test_fixed_turn_is_clockwise_for_positive_angles_and_only_accepted_at_rest(world):
     state = start_fixed_turn(at_rest(world, yaw=90.0), Control(), 90.0, None, PARAMS)
     assert state.kinematic

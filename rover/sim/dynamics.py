@@ -4,7 +4,8 @@ The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour
 reproduced analytically (sim-facts §8), so this model follows what was measured instead: the
 acceleration table by speed band, the coasting deceleration, the speed caps, the steering law
 with a kinematic bicycle yaw rate, and the exact turn-in-place and fixed-turn rules read from
-the C# sources. Walls and boulders stop the body on contact. :func:`transition` advances one
+the C# sources. Contact with walls and boulders is frictionless and pushes the body out of any
+penetration, as Unity's physics does (:func:`push_out`). :func:`transition` advances one
 physics step (0.02 s) and returns a new :class:`BodyState`; nothing is mutated.
 """
 
@@ -144,10 +145,11 @@ def front_wheel_angle(speed: float, control: Control, params: SimParams) -> floa
 
 @functools.lru_cache(maxsize=8)
 def footprint(params: SimParams) -> np.ndarray:
-    """(N, 2) body-frame points (forward, left) [m] on the footprint's outline, <= 0.3 m apart."""
+    """(N, 2) body-frame points (forward, left) [m] on the footprint's outline, <= 0.15 m apart (a
+    boulder's curve of radius >= 0.4 m reaches less than 0.01 m between two of them)."""
     front, rear, half = params.body_front, -params.body_rear, params.body_half_width
-    along = np.linspace(rear, front, 5)
-    across = np.linspace(-half, half, 4)
+    along = np.linspace(rear, front, 8)
+    across = np.linspace(-half, half, 7)
     edge = [(a, -half) for a in along] + [(a, half) for a in along]
     edge += [(front, c) for c in across[1:-1]] + [(rear, c) for c in across[1:-1]]
     return np.asarray(edge, np.float64)
@@ -167,6 +169,76 @@ def reach(params: SimParams) -> float:
     """[m] farthest a footprint or wheel point gets from the origin, plus one grid cell's diagonal."""
     wheel = math.hypot(max(params.wheel_ahead, params.wheel_behind), params.track / 2)
     return max(float(np.hypot(*footprint(params).T).max()), wheel) + 0.15
+
+
+CONTACT_SKIN = 0.002  # [m] push-out leaves the outline this far off an obstacle edge
+CONTACT_ITERATIONS = 4  # push-out passes per physics step (each re-samples the distance field)
+CONTACT_SWEEPS = 4  # Gauss-Seidel sweeps over one pass's contacts
+
+
+def outline_offsets(yaw: float, params: SimParams) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame (dx, dz) [m] of the footprint outline's points from the origin at a yaw [deg]."""
+    outline = footprint(params)
+    heading = math.radians(yaw)
+    c, s = math.cos(heading), math.sin(heading)
+    return outline[:, 0] * c - outline[:, 1] * s, outline[:, 0] * s + outline[:, 1] * c
+
+
+def outline_clearance(world: World, x: float, z: float, yaw: float, params: SimParams) -> float:
+    """[m] the footprint outline's least signed distance to walls and boulders (< 0: penetrating)."""
+    ox, oz = outline_offsets(yaw, params)
+    return float(world.obstacle_distance_at(x + ox, z + oz)[0].min())
+
+
+def push_out(world: World, x: float, z: float, yaw: float, vx: float, vz: float, params: SimParams,
+             rotate: bool = True) -> tuple[float, float, float, float, float, bool]:
+    """Resolve the footprint's penetration of walls and boulders: (x, z, yaw, vx, vz, contact).
+
+    Unity's body-to-terrain contact has no friction and its solver pushes a penetrating body back
+    out, so the body is moved along the obstacle normals until no outline point lies inside, and
+    its velocity loses the component into the obstacle while keeping the one along it (it slides).
+    A push at a point off the centre line also turns the body, as an impulse there would: the
+    correction is shared between translation and yaw by the body's mass and moment of inertia
+    (a uniform 1.02 x 0.85 m slab [E]), so a rover scraping a wall is swung along it. With
+    ``rotate`` False (a turn in place, which Unity applies to the transform directly) the yaw is
+    left alone: such a turn is never refused, the push-out only translates.
+
+    Each pass linearises the signed distance field at the outline points and solves their
+    non-penetration constraints together with a few Gauss-Seidel sweeps; where nothing satisfies
+    them all (a gap narrower than the body's diagonal) the best compromise stays and the next step
+    tries again.
+    """
+    length = params.body_front + params.body_rear
+    turn_weight = 12.0 / (length ** 2 + (2 * params.body_half_width) ** 2) if rotate else 0.0  # [1/m^2] m / I
+    normals: list[tuple[float, float]] = []
+    touching = False
+    for _ in range(CONTACT_ITERATIONS):
+        ox, oz = outline_offsets(yaw, params)
+        distance, grad_x, grad_z = world.obstacle_distance_at(x + ox, z + oz)
+        inside = np.flatnonzero(distance < 0.0)
+        if not inside.size:
+            touching = bool(normals) or float(distance.min()) < 2 * CONTACT_SKIN
+            break
+        touching = True
+        norm = np.maximum(np.hypot(grad_x[inside], grad_z[inside]), 1e-9)
+        nx, nz = grad_x[inside] / norm, grad_z[inside] / norm
+        lever = ox[inside] * nz - oz[inside] * nx  # [m] how much a yaw (rad) moves the point along n
+        rows = zip(nx.tolist(), nz.tolist(), lever.tolist(), (CONTACT_SKIN - distance[inside]).tolist())
+        constraints = [(a, b, k, need, 1.0 / (1.0 + turn_weight * k * k)) for a, b, k, need in rows]
+        tx = tz = turn = 0.0
+        for _ in range(CONTACT_SWEEPS):
+            for a, b, k, need, gain in constraints:
+                short = need - (a * tx + b * tz + k * turn)
+                if short > 0.0:
+                    push = short * gain
+                    tx, tz, turn = tx + push * a, tz + push * b, turn + push * turn_weight * k
+        x, z, yaw = x + tx, z + tz, (yaw + math.degrees(turn)) % 360.0
+        normals.extend((a, b) for a, b, *_ in constraints)
+    for a, b in normals:
+        into = vx * a + vz * b
+        if into < 0.0:
+            vx, vz = vx - into * a, vz - into * b
+    return x, z, yaw, vx, vz, touching
 
 
 def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
@@ -256,14 +328,9 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         heading = math.radians(yaw)
         vx, vz = new_v * math.cos(heading), new_v * math.sin(heading)
     x, z = state.x + vx * dt, state.z + vz * dt
-    outline = footprint(params)
     contact = False
-    if world.clearance_at(x, z) <= reach(params) and blocked_points(world, x, z, yaw, outline):
-        contact = True
-        before = blocked_points(world, state.x, state.z, state.yaw, outline)
-        if blocked_points(world, state.x, state.z, yaw, outline) > before:
-            yaw = state.yaw
-        x, z, vx, vz, long_accel = state.x, state.z, 0.0, 0.0, 0.0
+    if world.clearance_at(x, z) <= reach(params):
+        x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
     lag = min(dt / params.accel_pitch_lag, 1.0)
     accel_pitch = state.accel_pitch + (-params.accel_pitch * long_accel - state.accel_pitch) * lag
     moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning,

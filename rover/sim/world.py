@@ -110,6 +110,41 @@ class World:
         n = self.heights.shape[0]
         return float(self.relief_clearance[min(int(z / self.resolution), n - 1), min(int(x / self.resolution), n - 1)])
 
+    @functools.cached_property
+    def obstacle_distance(self) -> np.ndarray:
+        """(n, n) float32 [m]: signed distance from each cell centre to the edge of blocked terrain,
+        positive on free floor, negative inside walls and boulders (the world's rim counts as blocked).
+
+        Contact samples it bilinearly, so the edge it sees runs between cell centres instead of
+        along the 0.1 m staircase of the grid; a light blur rounds the staircase's corners, which
+        would otherwise catch a footprint corner the way no terrain mesh does (Unity's walls are
+        a smooth heightfield and its boulders meshes).
+        """
+        blocked = self.blocked.copy()
+        blocked[0, :] = blocked[-1, :] = blocked[:, 0] = blocked[:, -1] = True
+        outside = cv2.distanceTransform((~blocked).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        inside = cv2.distanceTransform(blocked.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        signed = np.where(blocked, 0.5 - inside, outside - 0.5) * np.float32(self.resolution)
+        return cv2.GaussianBlur(signed.astype(np.float32), (0, 0), 1.0)
+
+    def obstacle_distance_at(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bilinear :attr:`obstacle_distance` [m] at world points, and its gradient (d/dx, d/dz):
+        the outward normal of the nearest obstacle edge, unnormalised."""
+        res = self.resolution
+        n = self.blocked.shape[0]
+        fx, fz = x / res - 0.5, z / res - 0.5
+        x0 = _clamp(np.floor(fx).astype(np.int64), 0, n - 2)
+        z0 = _clamp(np.floor(fz).astype(np.int64), 0, n - 2)
+        tx, tz = _clamp(fx - x0, 0.0, 1.0), _clamp(fz - z0, 0.0, 1.0)
+        field = self.obstacle_distance
+        d00, d01 = field[z0, x0], field[z0, x0 + 1]
+        d10, d11 = field[z0 + 1, x0], field[z0 + 1, x0 + 1]
+        top, bottom = d00 + (d01 - d00) * tx, d10 + (d11 - d10) * tx
+        distance = top + (bottom - top) * tz
+        grad_x = ((d01 - d00) * (1 - tz) + (d11 - d10) * tz) / res
+        grad_z = (bottom - top) / res
+        return distance, grad_x, grad_z
+
     def is_blocked(self, x, z) -> np.ndarray:
         """True where world points fall on a blocked cell or outside the world."""
         x = np.asarray(x)
