@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from rover.sim.mission import DriveProcess
@@ -82,3 +83,59 @@ def test_pings_again_after_each_pong_like_the_simulator(world, drive):
     started = time.monotonic()
     stats = client.run(lambda t, info: time.monotonic() - started > 1.5, wall_limit=20.0, connect_limit=10.0)
     assert stats.pings_sent >= 3
+
+
+SLOW_CONTROLLER = '''
+import os, sys, time
+os.environ.setdefault("EVENTLET_NO_GREENDNS", "yes")
+import warnings
+warnings.filterwarnings("ignore")
+import eventlet, eventlet.wsgi, socketio
+from rover.sio_compat import LegacyServer
+sio = LegacyServer(async_mode="eventlet", async_handlers=False)
+count = [0]
+
+@sio.on("telemetry")
+def telemetry(sid, data):
+    count[0] += 1
+    if count[0] == 15:
+        time.sleep(1.0)  # one stall (a loaded machine), blocking the whole controller
+    elif 30 <= count[0] < 45:
+        time.sleep(0.1)  # a spell of replies slower than the frame interval
+    sio.emit("data", {"steering_angle": "0.0000", "throttle": "0.0000", "brake": "1.0000"}, to=sid)
+
+listener = eventlet.listen(("127.0.0.1", 0))
+print(listener.getsockname()[1], flush=True)
+eventlet.wsgi.server(listener, socketio.WSGIApp(sio), log_output=False)
+'''
+
+
+def test_realtime_keeps_the_wall_clock_and_never_catches_up_after_a_slow_controller(world, tmp_path):
+    """Unity's world runs on wall time: a late reply gets a later frame whose simulated time has
+    advanced by the wall time that passed, and no frames come faster afterwards to make up for it."""
+    script = tmp_path / "slow_controller.py"
+    script.write_text(SLOW_CONTROLLER)
+    process = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        port = int(process.stdout.readline())
+        sim = RoverSim(world, frame_dt=0.04)
+        sim.reset(seed=1)
+        frames = []
+
+        def record(telemetry, info):
+            frames.append((time.monotonic(), info["time"]))
+            return info["time"] >= 3.5
+
+        SimClient(sim, port=port, realtime=True).run(record, wall_limit=30.0, connect_limit=10.0)
+    finally:
+        process.kill()
+        process.wait()
+    wall, simulated = np.array(frames).T
+    wall_steps, sim_steps = np.diff(wall), np.diff(simulated)
+    ten_frames = wall[10:] - wall[:-10]  # single intervals jitter with the machine's load; ten do not
+    assert ten_frames.min() >= 10 * 0.04 - 0.03  # never a catch-up burst of frames
+    offset = (wall - wall[0]) - (simulated - simulated[0])
+    assert np.ptp(offset) < 0.1  # simulated time keeps the wall clock's pace throughout
+    stall = int(np.argmax(wall_steps))
+    assert wall_steps[stall] > 0.9 and sim_steps[stall] == pytest.approx(wall_steps[stall], abs=0.03)
+    assert (sim_steps > 0.09).sum() >= 5  # the slow spell (two chains in flight): fewer, longer frames

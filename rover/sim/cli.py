@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="controller address (the simulator's is fixed)")
     parser.add_argument("--port", type=int, default=4567, help="controller port (the simulator's is 4567)")
     add_world_arguments(parser)
-    parser.add_argument("--realtime", action="store_true", help="pace simulated time to the wall clock")
+    parser.add_argument("--realtime", action="store_true", help="run on the wall clock as Unity does: a slow controller gets fewer frames, never a catch-up")
     parser.add_argument("--max-time", type=float, default=None, help="stop after this many simulated seconds")
 
 

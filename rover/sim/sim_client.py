@@ -53,7 +53,7 @@ class SimClient:
         self.receive_timeout = receive_timeout
         self.ping_interval = ping_interval
         self.stats = ClientStats()
-        self._wall_origin: float | None = None
+        self._next_frame: float | None = None  # [s] monotonic time the next real-time frame is due
 
     def run(self, on_frame: FrameHook = _ignore, wall_limit: float | None = None,
             connect_limit: float | None = None, peer_alive: Callable[[], bool] = lambda: True) -> ClientStats:
@@ -145,18 +145,24 @@ class SimClient:
             raise ConnectionError(f"the controller at {self.host}:{self.port} has gone away")
 
     def _frame(self, client: LegacyClient, event: str, data: object, on_frame: FrameHook) -> bool:
-        telemetry, _, _, _, info = self.sim.step(event, data)
-        if self.realtime:
-            self._pace()
+        late = self._wait_for_frame() if self.realtime else 0.0
+        telemetry, _, _, _, info = self.sim.step(event, data, late=late)
         if telemetry is not None:
             client.send_event("telemetry", telemetry)
             self.stats.telemetry_sent += 1
         return on_frame(telemetry, info)
 
-    def _pace(self) -> None:
+    def _wait_for_frame(self) -> float:
+        """Real time as Unity keeps it: frames at most every ``frame_dt`` of wall time, each frame's
+        simulated time advancing by the wall time since the last one. An event that arrives early
+        waits for its frame; one that arrives late gets its frame at once and returns how late it
+        is, which the simulator lets pass under the old command. Time lost is never made up by
+        running faster, so simulated time keeps pace with the wall clock and a slow controller
+        simply gets fewer frames a second."""
         now = time.monotonic()
-        if self._wall_origin is None:
-            self._wall_origin = now - self.sim.time
-        delay = self._wall_origin + self.sim.time - now
-        if delay > 0:
-            time.sleep(delay)
+        due = now if self._next_frame is None else self._next_frame
+        if now < due:
+            time.sleep(due - now)
+        late = max(now - due, 0.0)
+        self._next_frame = max(now, due) + self.sim.frame_dt
+        return late

@@ -165,10 +165,20 @@ class RoverSim:
         self._update_near_sample()
         return self._telemetry(), self.info()
 
-    def step(self, event: str, payload: object = None) -> tuple[dict | None, float, bool, bool, dict]:
-        """Apply one incoming event, advance one frame, return (telemetry or None, 0.0, terminated, False, info)."""
+    def step(self, event: str, payload: object = None, late: float = 0.0) -> tuple[dict | None, float, bool, bool, dict]:
+        """Apply one incoming event, advance one frame, return (telemetry or None, 0.0, terminated, False, info).
+
+        ``late`` [s]: how long after its frame was due the event arrived (a real-time harness with a
+        slow controller). Unity's world runs on the wall clock, so that time passes first, under the
+        command already in effect; the frame answering the event then comes that much later.
+        """
         if not self._ready:
             raise RuntimeError("call reset() before step()")
+        if late < 0 or not math.isfinite(late):
+            raise ValueError(f"late must be a finite, non-negative time, got {late}")
+        if late:
+            self.time += late
+            self._run_physics()
         if event not in COMMAND_EVENTS:
             self.ignored_events += 1
             return None, 0.0, False, False, self.info()
@@ -231,6 +241,10 @@ class RoverSim:
         busy = self.pickup is not None or self.body.fixed_turn_target is not None
         if not busy:
             self.applied = self.stored
+        self._run_physics()
+
+    def _run_physics(self) -> None:
+        """Physics steps up to the current time under the applied command, then pickup and near-sample."""
         dt = self.params.physics_dt
         while self.physics_time + dt <= self.time + 1e-9:
             self.body = transition(self.body, self.applied, self.params, self.world, dt)
