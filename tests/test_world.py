@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from rover.sim.dynamics import SimParams, blocked_points, footprint
-from rover.sim.world import UNITY_START, generate_world, load_heights, load_spawn_points, unity_world
+from rover.sim.world import (UNITY_START, WorldParams, boulder_corridors, generate_world, load_heights,
+                             load_spawn_points, unity_world)
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +40,29 @@ def test_every_recorded_position_is_drivable_and_every_mapped_cell_is_free(unity
 def test_isolated_unmapped_floor_becomes_boulders(unity):
     assert unity.is_blocked(94.2, 83.8) and unity.is_blocked(97.8, 79.8)  # two of the scene's obstacle rocks
     assert unity.height_at(94.2, 83.8) > SimParams().body_front  # tall enough to be seen and to stop the rover
+
+
+def test_the_scenes_wall_rocks_are_boulders_and_rocks_are_as_tall_as_they_are_wide(unity):
+    for x, z in ((110.0, 87.29), (107.15, 80.02), (114.88, 92.9)):  # Rocks 02/03 at scale 3.8-6, against walls
+        assert unity.boulders[unity.cell(x, z)] or unity.boulders[unity.cell(x - 1.5, z)]
+    count, labels = cv2.connectedComponents(unity.boulders.astype(np.uint8), connectivity=8)
+    walls = cv2.dilate((unity.blocked & ~unity.boulders).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    params = WorldParams()
+    free_standing = [i for i in range(1, count) if not (walls & (labels == i)).any()]
+    assert len(free_standing) >= 4  # map_bw's four isolated holes near the start, at least
+    for i in free_standing:
+        diameter = 2 * np.sqrt((labels == i).sum() * unity.resolution ** 2 / np.pi)
+        peak = float(unity.heights[labels == i].max())
+        assert params.boulder_height_range[0] <= peak <= params.boulder_height_range[1]
+        assert 0.5 * 0.5 * diameter <= peak <= 0.5 * 1.75 * diameter  # the law, the lumps' +-3 sigma included
+    assert unity.height_at(97.8, 79.8) < 0.8  # the low rock cluster by the start (scene: top ~0.45-0.6 m)
+
+
+@pytest.mark.parametrize("name", ["unity", "generated"])
+def test_boulders_block_no_corridor_and_leave_no_squeeze(name, request):
+    report = boulder_corridors(request.getfixturevalue(name))
+    assert report["boulders"] >= 4
+    assert report["blocked_corridors"] == 0 and report["cut_off_m2"] == 0.0 and report["narrow_gaps"] == 0
 
 
 def test_spawn_points_and_start_are_free(unity):

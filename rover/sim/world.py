@@ -25,6 +25,13 @@ FLOOR_COLOUR = (244, 222, 206)  # RGB, the dataset's median floor pixel in the b
 WALL_COLOUR = (62, 42, 34)  # RGB, lit canyon wall (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
 BOULDER_COLOUR = (40, 36, 35)  # RGB, the dark obstacle rocks
 FLAT_TOLERANCE = 1e-3  # [m] terrain up to this high counts as flat floor in relief_clearance
+ROVER_WIDTH = 0.85  # [m] the footprint's width, wheels included (SimParams.body_half_width x 2)
+ROVER_PASSAGE = ROVER_WIDTH + 0.3  # [m] the rover's width and a margin: a gap narrower than this does not let it by
+TOUCHING = 0.3  # [m] a gap this narrow beside a boulder is a crevice (the rover is 0.85 m wide), not a passage
+# [m] (x, z) of proto3.unity's obstacle rocks that stand on the canyon floor against a wall (centre
+# less than 6 m up) [A]; the free-standing ones need no list, map_bw's isolated holes are them.
+UNITY_WALL_ROCKS = ((92.88, 73.17), (110.0, 87.29), (84.8, 74.29), (107.15, 80.02), (81.09, 71.52),
+                    (106.78, 102.93), (114.88, 92.9), (97.14, 70.11), (152.01, 106.19), (13.86, 93.52))
 
 
 @dataclass(frozen=True)
@@ -33,7 +40,18 @@ class WorldParams:
 
     resolution: float = 0.1  # [m] fine grid cell
     blocked_height: float = 0.25  # [m] terrain higher than this above the floor stops the rover
-    boulder_height: float = 1.6  # [m] peak height given to boulders
+    # Boulders (Unity's decorative obstacle rocks, layer 9, 27 instances under `Rocks` in proto3.unity).
+    # Known [A]: their positions and scales; the ones on the canyon floor near the start are
+    # rockSnailFossil (convex mesh ~2.0 x 1.55 m, ~1.0 m tall at scale 1, its centre 0.42 m up) and
+    # rockClusterDirectional at scale 0.7 (sphere colliders of 0.2-0.46 m, tops ~0.45-0.6 m above the
+    # floor); each matches a hole in map_bw, which gives its footprint to 1 m. Big ones (Rocks 02/03
+    # at scale 3.8-6) stand against the walls, most of it inside them; most others sit on the walls
+    # high above the floor. Assumed [E]: a rock is as tall as boulder_height_per_width times its
+    # footprint's equivalent diameter, within boulder_height_range (the two kinds above give 0.5 and
+    # ~1.0 m); the mesh shapes and rotations are not reproduced, a lumpy dome stands in.
+    boulder_height_per_width: float = 0.5
+    boulder_height_range: tuple[float, float] = (0.4, 1.6)  # [m]
+    unity_wall_rock_reach: float = 2.5  # [m] [E] unmapped floor this near a wall rock's centre is that rock
     floor_shadow_depth: float = 0.45  # darkening of the floor at a wall's foot (0..1)
     floor_shadow_range: float = 1.2  # [m] e-folding distance of that shadow
     light_direction: tuple[float, float, float] = (-0.45, 0.55, 0.70)  # unit-ish (x, z, up) towards the sun
@@ -52,6 +70,7 @@ class World:
     start: tuple[float, float]  # [m] (x, z) rover spawn
     resolution: float = 0.1  # [m] fine grid cell
     size: float = WORLD_SIZE  # [m]
+    boulders: np.ndarray | None = None  # (n, n) bool: the blocked cells that are obstacle rocks, not walls
 
     def cell(self, x, z):
         """Fine-grid (row, col) indices of world points, clipped to the grid."""
@@ -207,14 +226,39 @@ def assemble_world(name: str, heights: np.ndarray, boulders: np.ndarray, ground_
     albedo = _bake_albedo(heights, boulders, floor_distance, params, rng)
     return World(name=name, heights=heights.astype(np.float32), blocked=blocked, albedo=albedo,
                  ground_truth=ground_truth, spawn_points=np.asarray(spawn_points, np.float64),
-                 start=start, resolution=params.resolution)
+                 start=start, resolution=params.resolution, boulders=boulders)
 
 
 def _boulder_relief(mask: np.ndarray, params: WorldParams, rng: np.random.Generator) -> np.ndarray:
-    """Rounded lumpy heights over a boulder mask."""
-    inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5) * params.resolution
-    lumps = 1.0 + 0.25 * _smooth_noise(rng, mask.shape[0], 0.8 / params.resolution)
-    return np.where(mask, params.boulder_height * np.clip(0.35 + inside / 0.8, 0, 1) * lumps, 0.0)
+    """Rounded lumpy heights over a boulder mask, each rock as tall as its footprint's size makes it
+    (``boulder_height_per_width`` of its equivalent diameter within ``boulder_height_range``)."""
+    res = params.resolution
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    diameter = 2.0 * np.sqrt(stats[:, cv2.CC_STAT_AREA] * res ** 2 / np.pi)
+    low, high = params.boulder_height_range
+    peak = np.clip(params.boulder_height_per_width * diameter, low, high).astype(np.float32)
+    radius = np.maximum(diameter / 2, res).astype(np.float32)
+    inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5) * res
+    lumps = 1.0 + 0.25 * _smooth_noise(rng, mask.shape[0], 0.8 / res)
+    profile = np.clip(0.35 + inside / (0.6 * radius[labels]), 0, 1)
+    return np.where(mask, np.minimum(peak[labels] * profile * lumps, high), 0.0)
+
+
+def _keeps_corridors(blocked: np.ndarray, rock: np.ndarray, centre: tuple[int, int], radius: float,
+                     res: float) -> bool:
+    """May a generated boulder go here? Not if it leaves a gap beside another obstacle too narrow for
+    the rover (ROVER_PASSAGE) or cuts the floor around it into more pieces the rover can reach."""
+    pad = int((radius + 2 * ROVER_PASSAGE + 1.0) / res)
+    row, col = centre
+    window = np.s_[max(row - pad, 0):row + pad, max(col - pad, 0):col + pad]
+    local, piece = blocked[window], rock[window]
+    if TOUCHING < _gap_beside(local | piece, piece, res) < ROVER_PASSAGE:
+        return False
+    pieces = []
+    for obstacles in (local, local | piece):
+        _, _, stats, _ = cv2.connectedComponentsWithStats(passable(~obstacles, res).astype(np.uint8), connectivity=8)
+        pieces.append(int((stats[1:, cv2.CC_STAT_AREA] * res ** 2 > 1.0).sum()))
+    return pieces[1] <= pieces[0]
 
 
 def load_ground_truth(path: str | Path) -> np.ndarray:
@@ -258,8 +302,10 @@ def unity_world(map_path: str | Path, heights_path: str | Path, spawns_path: str
     """The real simulator's world.
 
     map_bw is the floor minus the obstacle rocks minus a margin along the walls, so floor it
-    marks non-navigable is a boulder only where that patch does not touch a wall; patches along
-    the walls stay drivable floor (the recorded rover drove through some of them).
+    marks non-navigable is a boulder where that patch does not touch a wall (each such hole holds
+    one of the scene's rocks), or where it lies within ``unity_wall_rock_reach`` of a scene rock
+    standing against a wall; other patches along the walls stay drivable floor (the recorded
+    rover drove through some of them).
     """
     ground_truth = load_ground_truth(map_path)
     heights = load_heights(heights_path, params.resolution)
@@ -269,7 +315,11 @@ def unity_world(map_path: str | Path, heights_path: str | Path, spawns_path: str
     unmapped_floor = coarse_floor & (ground_truth == 0)
     count, labels = cv2.connectedComponents(unmapped_floor.astype(np.uint8), connectivity=4)
     touching_wall = np.unique(labels[unmapped_floor & near_wall])
-    boulder_cells = unmapped_floor & ~np.isin(labels, touching_wall)
+    centres = np.arange(200) + 0.5
+    near_rock = np.zeros((200, 200), bool)
+    for rock_x, rock_z in UNITY_WALL_ROCKS:
+        near_rock |= np.hypot(*np.meshgrid(centres - rock_x, centres - rock_z)) <= params.unity_wall_rock_reach
+    boulder_cells = unmapped_floor & (~np.isin(labels, touching_wall) | near_rock)
     boulders = cv2.resize(boulder_cells.astype(np.uint8), (n, n), interpolation=cv2.INTER_NEAREST) > 0
     boulders = cv2.GaussianBlur(boulders.astype(np.float32), (0, 0), 0.3 / params.resolution) > 0.5
     rng = np.random.default_rng(texture_seed)
@@ -339,6 +389,8 @@ def generate_world(world_seed: int = 0, params: WorldParams = WorldParams()) -> 
         axes = (int(radius / res), int(radius * rng.uniform(0.6, 1.0) / res))
         mask = np.zeros((n, n), np.uint8)
         cv2.ellipse(mask, (col, row), axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        if not _keeps_corridors((heights > params.blocked_height) | boulders, mask > 0, (row, col), radius, res):
+            continue
         boulders |= mask > 0
         placed += 1
     boulders &= floor
@@ -376,3 +428,52 @@ def flat_world(params: WorldParams = WorldParams(), wall_margin: float = 5.0) ->
     spawns = np.array([[100.0 + 10 * np.cos(a), 100.0 + 10 * np.sin(a)] for a in np.linspace(0, 6, 12)])
     return assemble_world("flat", heights, np.zeros((n, n), bool), ground_truth, spawns, (100.0, 100.0), params,
                           np.random.default_rng(0))
+
+
+
+def passable(free: np.ndarray, resolution: float, width: float = ROVER_PASSAGE) -> np.ndarray:
+    """Cells where a body ``width`` m across fits: free cells at least width / 2 from anything blocked."""
+    return cv2.distanceTransform(free.astype(np.uint8), cv2.DIST_L2, 5) * resolution >= width / 2
+
+
+def _gap_beside(blocked: np.ndarray, rock: np.ndarray, resolution: float) -> float:
+    """[m] how far a rock (a mask within ``blocked``) stands from every other blocked cell."""
+    others = (blocked & ~rock).astype(np.uint8)
+    if not others.any():
+        return math.inf
+    distance = cv2.distanceTransform(1 - others, cv2.DIST_L2, 5) * resolution
+    return float(distance[rock].min())
+
+
+def boulder_corridors(world: World, width: float = ROVER_PASSAGE) -> dict:
+    """How the boulders narrow the canyon for a rover ``width`` m across (rover plus margin).
+
+    ``crevices``: boulders that stand clear of every other obstacle (more than TOUCHING) by less
+    than the rover's own width (0.85 m): a slot it cannot enter. ``narrow_gaps``: those clear by
+    0.85 m up to ``width``: a squeeze the rover's body might enter but not pass. ``blocked_corridors``: the
+    pieces of floor (over 2 m^2) the rover could reach from the start without the boulders and
+    cannot with them, and ``cut_off_m2`` their area.
+    """
+    res = world.resolution
+    boulders = world.boulders if world.boulders is not None else np.zeros_like(world.blocked)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(boulders.astype(np.uint8), connectivity=8)
+    pad = int(math.ceil(2 * width / res))
+    narrow = touching = crevices = 0
+    for i in range(1, count):
+        left, top, w, h = stats[i, :4]
+        window = np.s_[max(top - pad, 0):top + h + pad, max(left - pad, 0):left + w + pad]
+        gap = _gap_beside(world.blocked[window], labels[window] == i, res)
+        touching += gap <= TOUCHING
+        crevices += TOUCHING < gap < ROVER_WIDTH
+        narrow += ROVER_WIDTH <= gap < width
+    row, col = world.cell(*world.start)
+    reach = []
+    for blocked in (world.blocked & ~boulders, world.blocked):
+        _, parts = cv2.connectedComponents(passable(~blocked, res, width).astype(np.uint8), connectivity=8)
+        reach.append(parts == parts[row, col] if parts[row, col] else np.zeros_like(blocked))
+    lost = reach[0] & ~reach[1] & ~cv2.dilate(boulders.astype(np.uint8), np.ones((3, 3), np.uint8),
+                                                iterations=int(math.ceil(width / res))).astype(bool)
+    pieces, _, piece_stats, _ = cv2.connectedComponentsWithStats(lost.astype(np.uint8), connectivity=8)
+    large = piece_stats[1:, cv2.CC_STAT_AREA] * res ** 2 > 2.0
+    return {"boulders": count - 1, "touching": int(touching), "crevices": int(crevices), "narrow_gaps": int(narrow),
+            "blocked_corridors": int(large.sum()), "cut_off_m2": float(piece_stats[1:, cv2.CC_STAT_AREA][large].sum() * res ** 2)}
