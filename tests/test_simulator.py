@@ -199,3 +199,17 @@ def test_a_frozen_view_reuses_its_frame_and_a_moving_one_renders_anew(sim):
     moved, *_ = sim.step("data", data(throttle="1"))
     assert sim.last_frame is not frame and moved["image"] != first["image"]
     assert np.array_equal(sim.last_frame, sim.render())
+
+
+def test_a_late_event_lets_its_wait_pass_under_the_old_command_first(world):
+    """Real time as Unity keeps it: the time a reply was late passes before the command takes effect."""
+    prompt, late = RoverSim(world), RoverSim(world)
+    for sim in (prompt, late):
+        sim.reset(seed=1)
+        sim.step("data", data(throttle="1"))
+    prompt.step("data", data(brake="1"))
+    late.step("data", data(brake="1"), late=0.5)
+    assert late.time == pytest.approx(prompt.time + 0.5)
+    assert late.body.horizontal_speed > prompt.body.horizontal_speed  # still accelerating for those 0.5 s
+    with pytest.raises(ValueError, match="late"):
+        late.step("data", data(), late=-0.1)
