@@ -96,30 +96,32 @@ class OpenFloor:
         self.shape = (height, width)
         self.fractions = ((np.arange(steps) + 0.5) / steps)[:, None]  # points along each sight line
 
-    def mask(self, pose: CameraPose) -> np.ndarray:
+    def ground(self, pose: CameraPose, max_range: float = OPEN_FLOOR_RANGE) -> tuple[np.ndarray, ...]:
+        """Pixels (flat indices) whose ray meets the floor plane within ``max_range`` in plain view (nothing
+        blocked between it and the camera), with that point's distance ahead of the camera [m], world x, z [m]
+        and distance from the nearest wall [m]."""
         level = self.body_rays @ body_rotation(pose.pitch, pose.roll).T
-        yaw = math.radians(pose.yaw)
         down = -level[:, 2]
-        lift = pose.height  # [m] above the floor, which lies at height 0
         with np.errstate(divide="ignore", invalid="ignore"):
-            scale = np.where(down > 1e-6, lift / down, np.inf)
+            scale = np.where(down > 1e-6, pose.height / down, np.inf)  # the floor lies at height 0
         ahead, left = level[:, 0] * scale, level[:, 1] * scale
-        reach = np.hypot(ahead, left)
-        candidates = np.flatnonzero(np.isfinite(scale) & (reach <= OPEN_FLOOR_RANGE))
-        result = np.zeros(self.shape[0] * self.shape[1], bool)
-        if candidates.size == 0:
-            return result.reshape(self.shape)
+        pixels = np.flatnonzero(np.isfinite(scale) & (np.hypot(ahead, left) <= max_range))
+        ahead, left = ahead[pixels], left[pixels]
+        yaw = math.radians(pose.yaw)
         c, s = math.cos(yaw), math.sin(yaw)
-        gx = pose.x + ahead[candidates] * c - left[candidates] * s
-        gz = pose.z + ahead[candidates] * s + left[candidates] * c
-        row, col = self.world.cell(gx, gz)
+        gx, gz = pose.x + ahead * c - left * s, pose.z + ahead * s + left * c
         inside = (gx >= 0) & (gz >= 0) & (gx < self.world.size) & (gz < self.world.size)
-        open_end = inside & (self.clearance[row, col] > OPEN_FLOOR_CLEARANCE)
-        candidates, gx, gz = candidates[open_end], gx[open_end], gz[open_end]
+        pixels, ahead, gx, gz = pixels[inside], ahead[inside], gx[inside], gz[inside]
         line_x = pose.x + (gx - pose.x)[None, :] * self.fractions
         line_z = pose.z + (gz - pose.z)[None, :] * self.fractions
         in_view = ~self.world.is_blocked(line_x, line_z).any(axis=0)
-        result[candidates[in_view]] = True
+        pixels, ahead, gx, gz = pixels[in_view], ahead[in_view], gx[in_view], gz[in_view]
+        return pixels, ahead, gx, gz, self.clearance[self.world.cell(gx, gz)]
+
+    def mask(self, pose: CameraPose) -> np.ndarray:
+        pixels, _, _, _, clearance = self.ground(pose)
+        result = np.zeros(self.shape[0] * self.shape[1], bool)
+        result[pixels[clearance > OPEN_FLOOR_CLEARANCE]] = True
         return result.reshape(self.shape)
 
 

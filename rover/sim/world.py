@@ -21,7 +21,6 @@ import numpy as np
 
 WORLD_SIZE = 200.0  # [m] both worlds span x, z in [0, 200]
 UNITY_START = (99.67, 85.589)  # [m] the rover prefab's position in proto3.unity
-FLOOR_COLOUR = (244, 222, 206)  # RGB, the dataset's median floor pixel in the bottom 40 rows (245, 223, 208)
 WALL_COLOUR = (62, 42, 34)  # RGB, lit canyon wall (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
 BOULDER_COLOUR = (40, 36, 35)  # RGB, the dark obstacle rocks
 FLAT_TOLERANCE = 1e-3  # [m] terrain up to this high counts as flat floor in relief_clearance
@@ -34,8 +33,21 @@ class WorldParams:
     resolution: float = 0.1  # [m] fine grid cell
     blocked_height: float = 0.25  # [m] terrain higher than this above the floor stops the rover
     boulder_height: float = 1.6  # [m] peak height given to boulders
-    floor_shadow_depth: float = 0.45  # darkening of the floor at a wall's foot (0..1)
-    floor_shadow_range: float = 1.2  # [m] e-folding distance of that shadow
+    # Floor colour, fitted on the real recordings together (../shared/recordings and the Udacity
+    # test_dataset, 100 frames each, every floor pixel seen in plain view within 3 m ahead, binned by the
+    # distance of its ground point from the nearest wall; `python benchmarks/sim_vs_real.py` re-measures):
+    floor_colour: tuple[int, int, int] = (238, 217, 202)  # RGB, median real floor >= 2.5 m from walls
+    # The floor darkens towards a wall's foot as D * exp(-(d / R)^2) at d m from it: real red / open-floor red
+    # is 0.49 / 0.76 / 0.91 / 0.975 at 0.45 / 0.95 / 1.5 / 1.9 m (an exponential tail, the old model's
+    # 0.45 * exp(-d / 1.2), left the floor 1.5-2.5 m from walls 6-9 % too dark: 86-95 % navigable, real 99 %).
+    floor_shadow_depth: float = 0.6  # D (0..1)
+    floor_shadow_range: float = 1.07  # [m] R
+    # Texture: relative brightness noise at three feature sizes (60 m, 0.6 m, 0.25 m). Real open floor spans
+    # 0.82-1.25 of its median (min channel p5-p95) and falls below the 160 threshold on 0.2-0.5 % of its
+    # pixels; the old 0.1 of 60 m patches put 8-9 % of some recordings' open floor below it.
+    floor_noise: tuple[float, float, float] = (0.02, 0.08, 0.03)
+    wall_foot_height: float = 0.25  # [m] terrain this high is wall-coloured; lower slopes blend from floor to wall
+    # (real floor within 0.3 m of a wall reads red 80-93, not the old model's 50-56)
     light_direction: tuple[float, float, float] = (-0.45, 0.55, 0.70)  # unit-ish (x, z, up) towards the sun
 
 
@@ -150,12 +162,12 @@ def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.n
     large = _smooth_noise(rng, n, 60.0 / res)
     fine = _smooth_noise(rng, n, 0.6 / res)
     speckle = _smooth_noise(rng, n, 0.25 / res)
-    floor_light = (1.0 + 0.1 * large + 0.08 * fine + 0.03 * speckle
-                   - params.floor_shadow_depth * np.exp(-floor_distance / params.floor_shadow_range))
+    large_amp, fine_amp, speckle_amp = params.floor_noise
+    floor_light = (1.0 + large_amp * large + fine_amp * fine + speckle_amp * speckle
+                   - params.floor_shadow_depth * np.exp(-(floor_distance / params.floor_shadow_range) ** 2))
     wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large)
-    foot = cv2.dilate(heights.astype(np.float32), np.ones((5, 5), np.uint8))  # dark right to the wall's foot
-    wall_mix = np.clip(foot / 0.05, 0.0, 1.0)[..., None]
-    floor = np.asarray(FLOOR_COLOUR, np.float32) * floor_light[..., None]
+    wall_mix = np.clip(heights.astype(np.float32) / params.wall_foot_height, 0.0, 1.0)[..., None]
+    floor = np.asarray(params.floor_colour, np.float32) * floor_light[..., None]
     wall = np.where(boulders[..., None], np.asarray(BOULDER_COLOUR, np.float32),
                     np.asarray(WALL_COLOUR, np.float32)) * wall_light[..., None]
     colour = floor * (1.0 - wall_mix) + wall * wall_mix
