@@ -52,6 +52,12 @@ class CameraModel:
     far: float = 150.0  # [m] farthest terrain sample
     far_ratio: float = 1.04  # depth growth per sample beyond the per-row near samples
     jpeg_quality: int = 75
+    # Colours darken with depth d as 1 - k (1 - exp(-d / L)): on open floor (> 2 m from walls, the real
+    # recordings and the Udacity test_dataset together) real red runs 239 / 232 / 231 / 229 / 227 / 226 / 218
+    # at 0-1 / 1-2 / 2-3 / 3-4 / 4-6 / 6-8 / 8-12 m ahead, the baked floor alone 239 / 235 / 236 / 235 / 235 /
+    # 233 / 226: 0-3.5 % more darkening, levelling off past 5 m (`python benchmarks/sim_vs_real.py`).
+    depth_darkening: float = 0.035  # k
+    depth_darkening_range: float = 2.5  # [m] L
 
     @property
     def intrinsics(self) -> np.ndarray:
@@ -143,6 +149,9 @@ class Renderer:
         self.inverse_intrinsics = np.linalg.inv(m.intrinsics)
         self.level_intrinsics = np.array([[m.focal, 0, self.level_cx], [0, m.focal, self.level_cy], [0, 0, 1]])
         self.depths_or_sky = np.append(self.depths, np.float32(np.inf))
+        shade = 1.0 - m.depth_darkening * (1.0 - np.exp(-self.depths / m.depth_darkening_range))
+        self.depth_shade = np.ascontiguousarray(np.broadcast_to(shade.astype(np.float32)[:, None, None],
+                                                                (count, width, 4)))
         self._grounds: dict[tuple[float, float], float] = {}
 
     def _texture_levels(self, world: World) -> list[MipLevel]:
@@ -234,7 +243,8 @@ class Renderer:
         reached = cv2.integral(per_row.reshape(rows_out, cols_out).astype(np.uint8))
         visible = cv2.subtract(reached[1:, 1:], reached[1:, :-1])  # samples reaching the pixel's row or above
         index = np.subtract(count, visible, dtype=np.float32)  # count, past the table's end, where none does: sky
-        image = cv2.remap(fetched.astype(np.uint8), self.column_map[:rows_out, :cols_out], index, cv2.INTER_NEAREST)
+        shaded = cv2.multiply(fetched, self.depth_shade[first:, c0:c1], dtype=cv2.CV_8U)  # darkening with depth
+        image = cv2.remap(shaded, self.column_map[:rows_out, :cols_out], index, cv2.INTER_NEAREST)
         cv2.copyTo(self.sky[r0:r1, c0:c1], (visible == 0).view(np.uint8), image)
         return image, index, self.depths_or_sky[first:]
 
