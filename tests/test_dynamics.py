@@ -80,6 +80,15 @@ def test_yaw_rate_at_speed_is_a_share_of_the_kinematic_bicycle(world, speed, ste
     assert 0.84 <= PARAMS.steer_yaw_ratio <= 0.97  # sim-facts §10: observed / bicycle 0.84-0.95
 
 
+def test_turning_at_speed_costs_acceleration(world):
+    straight = transition(moving(world, 4.0), Control(throttle=1.0), PARAMS, world, DT)
+    turning = transition(moving(world, 4.0), Control(throttle=1.0, steer=-15.0), PARAMS, world, DT)
+    lost = (straight.horizontal_speed - turning.horizontal_speed) / DT
+    yaw_rate = math.radians(((turning.yaw - straight.yaw + 180) % 360 - 180) / DT)
+    assert lost == pytest.approx(PARAMS.cornering_drag * 4.0 * abs(yaw_rate), rel=0.02)
+    assert 0.1 < lost < 0.3  # test_dataset: 0.42 instead of 0.61 m/s^2 at full throttle and steer near 4 m/s
+
+
 def test_negative_throttle_doubles_the_wheel_angle(world):
     state = moving(world, -1.0)
     forward = transition(state, Control(throttle=0.5, steer=10.0), PARAMS, world, DT)

@@ -437,6 +437,7 @@ def our_laws(params: SimParams) -> dict:
             "braking": [[b, brake_deceleration(b, params)] for b in (0.25, 0.5, 0.85, 1.0)],
             "reverse": {"accel_per_throttle": params.reverse_accel_per_throttle},
             "yaw_rate_ratio": [[0.0, params.max_forward_speed, params.steer_yaw_ratio]],
+            "cornering_drag": params.cornering_drag,
             "turn_in_place_rate": {"deg_per_s": params.turn_in_place_rate}}
 
 
@@ -464,6 +465,8 @@ def _law_text(laws: dict) -> str:
         parts.append(f"rev={laws['reverse']['accel_per_throttle']:.3f}")
     if laws.get("yaw_rate_ratio"):
         parts.append("yaw " + " ".join(f"{r[2]:.2f}" for r in laws["yaw_rate_ratio"]))
+    if "cornering_drag" in laws:
+        parts.append(f"corner={laws['cornering_drag']:.2f}")
     if "turn_in_place_rate" in laws:
         parts.append(f"tip={laws['turn_in_place_rate']['deg_per_s']:.1f}")
     return "  ".join(parts)

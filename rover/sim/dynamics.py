@@ -43,6 +43,10 @@ class SimParams:
     # by recording and speed band; over 1 s rollouts 0.96 gave the smallest worst-recording yaw error
     # (median 0.72 deg; 0.87, 0.90, 0.93 and 0.98 were tried: 0.93, 1.03, 1.03 and 0.76 deg).
     steer_yaw_ratio: float = 0.96
+    # Turning at speed costs speed: at full throttle and steer near 4 m/s test_dataset gains 0.42 m/s^2
+    # where the drive law says 0.61. Deceleration = this x the lateral acceleration v * yaw rate; 0.05
+    # took the worst recording's 1 s steering speed error p90 from 0.125 to 0.055 m/s (0.08 tried: 0.076).
+    cornering_drag: float = 0.05
     max_steer: float = 15.0  # [deg] maxSteering; commands are clamped to +-this
     wheel_angle_at_rest: float = 15.0  # [deg] front wheel angle at full steer, standstill
     wheel_angle_at_top_speed: float = 5.0  # [deg] ... at max_forward_speed
@@ -79,7 +83,7 @@ class SimParams:
         if self.physics_dt <= 0:
             raise ValueError(f"physics_dt must be positive, got {self.physics_dt}")
         for name in ("drive_accel_per_throttle", "drive_drag_per_speed", "reverse_accel_per_throttle",
-                     "coast_drag_per_speed", "brake_gain", "brake_limit", "steer_yaw_ratio"):
+                     "coast_drag_per_speed", "brake_gain", "brake_limit", "steer_yaw_ratio", "cornering_drag"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
 
@@ -149,7 +153,9 @@ def longitudinal_speed(v: float, control: Control, params: SimParams, dt: float)
     if not control.motor_input:
         return v * max(1.0 - params.coast_drag_per_speed * dt, 0.0)
     per_throttle = params.drive_accel_per_throttle if control.throttle >= 0 else params.reverse_accel_per_throttle
-    new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v) * dt
+    yaw_rate = math.radians(params.steer_yaw_ratio * bicycle_yaw_rate(v, control, params))
+    cornering = math.copysign(params.cornering_drag * abs(v * yaw_rate), v)
+    new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v - cornering) * dt
     stopping = brake_deceleration(control.brake, params) * dt
     return math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
 
