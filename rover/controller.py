@@ -14,7 +14,7 @@ import numpy as np
 
 from rover import decision, supporting_functions
 from rover.config import Config
-from rover.perception import Perceiver, Pose
+from rover.perception import Perceiver, Perception, Pose
 from rover.protocol import SAFE_COMMAND, Command, Telemetry, TelemetryError, encode_command, parse_telemetry
 from rover.state import RoverState
 
@@ -36,6 +36,8 @@ class Controller:
         self.culture = "en"  # the simulator's number culture, from the last good telemetry
         self.last_telemetry: Telemetry | None = None  # the last usable telemetry (for the status)
         self.answered_telemetry: Telemetry | None = None  # the frame just answered; None if it was unusable
+        self.last_command: Command | None = None  # the last command decided (for the dashboard)
+        self.last_perception: Perception | None = None  # the last frame's perception (for the dashboard)
         self.fps = 0.0  # [1/s] frames per wall-clock second over the last status interval
         self._last_warning = -float("inf")
         self._status_mark: tuple[float, int] | None = None  # (wall clock, frames) at the last status line
@@ -138,6 +140,7 @@ class Controller:
         state.rocks_located = state.worldmap.rock_positions()
         command = decision.decide(state, telemetry, perception, self.config.decision, now)
         command = guard_pickup(command, telemetry)
+        self.last_command, self.last_perception = command, perception
         if not state.sample_positions:
             state.sample_positions = tuple(zip(telemetry.samples_x, telemetry.samples_y))
         worldmap_image, navigable = state.worldmap.image_with_navigable()

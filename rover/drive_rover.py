@@ -4,7 +4,8 @@ eventlet + Flask + :class:`rover.sio_compat.LegacyServer` (python-socketio 5 ada
 the simulator's Socket.IO v2 client). Every ``telemetry`` event gets exactly one reply
 from :meth:`Controller.handle`, which never raises. One Controller lives as long as the
 server, so a reconnecting simulator continues the same mission. HTTP endpoints for tools:
-``GET /map`` (the world map as a lossless PNG) and ``GET /status`` (JSON).
+``GET /map`` (the world map as a lossless PNG) and ``GET /status`` (JSON); the live dashboard
+(:mod:`rover.dashboard`) at ``GET /``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from flask import Flask, Response, jsonify  # noqa: E402
 
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
+from rover.dashboard import Dashboard  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
 from rover.sio_compat import (  # noqa: E402
     LegacyServer, OrjsonCodec, use_fast_websocket_reads, use_fast_websocket_unmasking,
@@ -80,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     bound_host, bound_port = listener.getsockname()[:2]
     log.info("rover drive listening on http://%s:%d (Socket.IO for the simulator, /map, /status)",
              bound_host, bound_port)
+    log.info("dashboard: http://%s:%d/", bound_host, bound_port)
     if recorder is not None:
         log.info("recording to %s", recorder.directory)
     stop = StopRequest()
@@ -145,6 +148,8 @@ class DriveServer:
         self.app = Flask(__name__)
         self.app.add_url_rule("/map", "map", self._map_png)
         self.app.add_url_rule("/status", "status", self._status_json)
+        self.dashboard = Dashboard(controller, sleep=eventlet.sleep)
+        self.dashboard.register(self.app)
         self.wsgi = socketio.WSGIApp(self.sio, self.app)
 
     def serve(self, listener, stopped: Callable[[], bool], poll: float = 0.1) -> None:

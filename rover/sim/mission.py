@@ -12,6 +12,7 @@ tuning). The report is a function of (world, seed, config) only, apart from ``wa
 from __future__ import annotations
 
 import argparse
+import base64
 import collections
 import functools
 import json
@@ -21,6 +22,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -35,6 +37,9 @@ from rover.config import Config, ConfigError, config_to_toml, load_config
 from rover.sim.simulator import RoverSim
 from rover.supporting_functions import map_metrics
 from rover.sim.world import World, generate_world, unity_world
+from rover.video import (
+    FRAME_INTERVAL, GOAL, PATH, ROCK, SAMPLE, SPEEDUP, VideoWriter, crop_view, draw_map_layers, label, map_view, text_panel,
+)
 
 log = logging.getLogger(__name__)
 
@@ -42,8 +47,8 @@ HOME_RADIUS = 3.0  # [m] "returned home": stopped this close to the start
 STUCK_PROGRESS = 0.1  # [m] less progress than this while asking to move counts as stuck ...
 STUCK_TURN = 10.0  # [deg] ... unless the heading has turned by this much
 STUCK_EVENT_S = 3.0  # [s] a stuck span this long counts as one stuck event
-MAP_POLL_S = 2.0  # [s] simulated time between map fetches for the progress bar and video
-VIDEO_EVERY_S = 0.2  # [s] simulated time between video frames
+MAP_POLL_S = 2.0  # [s] simulated time between map fetches for the progress bar
+TRAIL_STEP_M = 0.3  # [m] travel between the video trail's points
 
 
 @dataclass(frozen=True)
@@ -130,13 +135,23 @@ def _free_port() -> int:
 
 
 class DriveProcess:
-    """``rover drive`` in its own process on a free port; ``map()`` and ``status()`` over HTTP."""
+    """``rover drive`` in its own process on a free port; ``map()``, ``status()`` and ``snapshot()`` over HTTP.
 
-    def __init__(self, config_path: str | None, log_path: Path):
+    It gets the world's ground truth (``--ground-truth``, a temporary PNG), so that its dashboard
+    and insets show mapped / fidelity as they would beside the real simulator with map_bw.png.
+    """
+
+    def __init__(self, config_path: str | None, log_path: Path, ground_truth: np.ndarray | None = None):
         self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}/"
         command = [sys.executable, "-m", "rover.cli", "drive", "--host", "127.0.0.1", "--port", str(self.port)]
         if config_path:
             command += ["--config", str(config_path)]
+        self._scratch = tempfile.TemporaryDirectory(prefix="rover-mission-")
+        if ground_truth is not None:
+            truth_path = Path(self._scratch.name) / "ground_truth.png"
+            cv2.imwrite(str(truth_path), ground_truth)
+            command += ["--ground-truth", str(truth_path)]
         self.log_file = open(log_path, "w", encoding="utf-8")
         self.process = subprocess.Popen(command, stdout=self.log_file, stderr=subprocess.STDOUT,
                                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -168,6 +183,10 @@ class DriveProcess:
     def status(self) -> dict:
         return json.loads(self._get("/status"))
 
+    def snapshot(self) -> dict:
+        """The controller's dashboard snapshot (see :func:`rover.dashboard.snapshot`)."""
+        return json.loads(self._get("/dashboard/state"))
+
     def close(self) -> None:
         if self.process.poll() is None:
             self.process.terminate()
@@ -177,6 +196,7 @@ class DriveProcess:
                 self.process.kill()
                 self.process.wait()
         self.log_file.close()
+        self._scratch.cleanup()
 
 
 class InProcessDrive:
@@ -192,6 +212,11 @@ class InProcessDrive:
 
     def status(self) -> dict:
         return self.controller.status()
+
+    def snapshot(self) -> dict:
+        from rover.dashboard import snapshot
+
+        return snapshot(self.controller)
 
     def close(self) -> None:
         pass
@@ -246,24 +271,66 @@ def map_comparison(worldmap: np.ndarray, ground_truth: np.ndarray, scale: int = 
     return cv2.resize(picture, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
-class _Video:
-    def __init__(self, path: Path, fps: float):
-        self.path = path
-        self.fps = fps
-        self.writer: cv2.VideoWriter | None = None
+class MissionVideo:
+    """run.mp4: camera | vision over map | text, one frame every :data:`rover.video.FRAME_INTERVAL` simulated s.
 
-    def add(self, camera: np.ndarray, worldmap: np.ndarray, ground_truth: np.ndarray) -> None:
-        panel = cv2.resize(map_comparison(worldmap, ground_truth, 1), (320, 320), interpolation=cv2.INTER_NEAREST)
-        frame = np.vstack([camera, np.zeros((160, 320, 3), np.uint8)])
-        frame = np.hstack([frame, panel])
-        if self.writer is None:
-            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps,
-                                          (frame.shape[1], frame.shape[0]))
-        self.writer.write(np.ascontiguousarray(frame[..., ::-1]))
+    The vision, mode, path, goal and located rocks are the controller's (its dashboard snapshot);
+    the camera, trail and pose are the simulator's; mapped / fidelity score the controller's map.
+    """
+
+    SIZE = (640, 480)  # quarters: camera 320x160, vision 320x160 above; map 320x320, text 320x320 below
+
+    def __init__(self, path: Path, world: World, options: MissionOptions):
+        self.writer = VideoWriter(path, self.SIZE)
+        self.world = world
+        self.title = f"{world.name} seed {options.seed}"
+        self.trail: list[tuple[float, float]] = []
+        self.view = map_view(world.ground_truth)
+
+    def track(self, body) -> None:
+        """Extend the trail (every frame; a point per TRAIL_STEP_M of travel)."""
+        if not self.trail or math.dist(self.trail[-1], (body.x, body.z)) >= TRAIL_STEP_M:
+            self.trail.append((body.x, body.z))
+
+    def add(self, camera: np.ndarray, worldmap: np.ndarray, snapshot: dict, frame_info: dict,
+            tracker: MissionTracker) -> None:
+        body = frame_info["body"]
+        metrics = map_metrics(worldmap, self.world.ground_truth)
+        picture = cv2.resize(crop_view(map_comparison(worldmap, self.world.ground_truth, 1), self.view), (320, 320),
+                             interpolation=cv2.INTER_NEAREST)
+        draw_map_layers(picture, self.view, trail=self.trail, path=snapshot["path"], goal=snapshot["goal"],
+                        rocks=snapshot["rocks"], samples=snapshot["samples"], home=self.world.start,
+                        rover=(body.x, body.z, body.yaw))
+        vision = decode_data_uri(snapshot["vision"]) if snapshot["vision"] else np.zeros((160, 320, 3), np.uint8)
+        phase = f" / {snapshot['phase']}" if snapshot["phase"] else ""
+        steer = snapshot["steer"]
+        lines = [
+            (f"{frame_info['time']:6.1f} s   video {SPEEDUP:g}x", (255, 255, 255)),
+            f"mode   {snapshot['mode']}{phase}",
+            f"speed  {body.horizontal_speed:.2f} m/s",
+            "throttle {:.2f}  brake {:.2f}".format(snapshot["throttle"] or 0.0, snapshot["brake"] or 0.0),
+            f"steer  {steer or 0.0:+.1f} deg",
+            f"samples located   {snapshot['samples_located']}",
+            f"samples collected {frame_info['samples_collected']}/{frame_info['samples_total']}",
+            f"mapped   {metrics.mapped_pct:5.1f} %",
+            f"fidelity {metrics.fidelity_pct:5.1f} %",
+            f"stuck events {tracker.stuck_events} (max {tracker.max_stuck_s:.1f} s)",
+            (self.title, (160, 160, 160)),
+            ("path", PATH), ("goal (circle)", GOAL), ("rocks located", ROCK), ("samples (filled: collected)", SAMPLE),
+        ]
+        panel = text_panel(lines, (320, 320), scale=0.5, pitch=20)
+        top = np.hstack([label(camera.copy(), "camera"), label(np.ascontiguousarray(vision), "vision (top-down)")])
+        bottom = np.hstack([label(picture, "map"), panel])
+        self.writer.add(np.vstack([top, bottom]))
 
     def close(self) -> None:
-        if self.writer is not None:
-            self.writer.release()
+        self.writer.close()
+
+
+def decode_data_uri(uri: str) -> np.ndarray:
+    """A ``data:image/...;base64,`` image of a dashboard snapshot as RGB uint8."""
+    raw = base64.b64decode(uri.split(",", 1)[1])
+    return cv2.cvtColor(cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def run_mission(options: MissionOptions) -> dict:
@@ -280,25 +347,29 @@ def run_mission(options: MissionOptions) -> dict:
     sim = RoverSim(world, culture=options.culture, frame_dt=options.frame_dt)
     sim.reset(seed=options.seed)
     tracker = MissionTracker(start=world.start)
-    video = _Video(out / "run.mp4", fps=1.0 / VIDEO_EVERY_S) if options.video else None
-    drive = InProcessDrive(config) if options.in_process else DriveProcess(config_path, out / "drive.log")
+    video = MissionVideo(out / "run.mp4", world, options) if options.video else None
+    if options.in_process:
+        drive = InProcessDrive(config)
+    else:
+        drive = DriveProcess(config_path, out / "drive.log", world.ground_truth)
+        log.info("dashboard: %s (live while the mission runs)", drive.url)
     bar = tqdm(total=int(options.max_time), unit="sim s", disable=not options.progress, leave=False)
-    progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False}
+    progress = {"next_map": 0.0, "next_video": 0.0, "frozen": False, "done": False}
     wall_start = time.monotonic()
 
     def on_frame(payload: dict | None, frame_info: dict) -> bool:
         tracker.update(frame_info)
         now = frame_info["time"]
-        if now >= progress["next_map"] or (video is not None and now >= progress["next_video"]):
-            if now >= progress["next_map"]:
-                progress["map"] = drive.map()
-                metrics = map_metrics(progress["map"], world.ground_truth)
-                bar.set_postfix(mapped=f"{metrics.mapped_pct:.0f}%",
-                                samples=f"{frame_info['samples_collected']}/{frame_info['samples_total']}")
-                progress["next_map"] = now + MAP_POLL_S
-            if video is not None and now >= progress["next_video"]:
-                video.add(sim.last_frame, progress["map"], world.ground_truth)
-                progress["next_video"] = now + VIDEO_EVERY_S
+        if video is not None:
+            video.track(frame_info["body"])
+            if now >= progress["next_video"]:
+                video.add(sim.last_frame, drive.map(), drive.snapshot(), frame_info, tracker)
+                progress["next_video"] = (math.floor(now / FRAME_INTERVAL) + 1) * FRAME_INTERVAL
+        if now >= progress["next_map"]:
+            metrics = map_metrics(drive.map(), world.ground_truth)
+            bar.set_postfix(mapped=f"{metrics.mapped_pct:.0f}%",
+                            samples=f"{frame_info['samples_collected']}/{frame_info['samples_total']}")
+            progress["next_map"] = now + MAP_POLL_S
         bar.update(int(now) - bar.n)
         body = frame_info["body"]
         home = (frame_info["samples_collected"] == frame_info["samples_total"]
