@@ -67,7 +67,7 @@ class Dashboard:
         return Response(self._files[name], mimetype=ASSETS[name], headers={"Cache-Control": "no-cache"})
 
     def _state(self) -> Response:
-        return Response(orjson.dumps(self.snapshot(), option=orjson.OPT_SERIALIZE_NUMPY), mimetype="application/json")
+        return Response(orjson.dumps(self.snapshot()), mimetype="application/json")
 
     def _events(self) -> Response:
         # eventlet.wsgi holds back writes under 4 KB unless told otherwise; an event must leave at once.
@@ -84,7 +84,7 @@ class Dashboard:
                 frames = self.controller.state.frames
                 if frames != sent_frames:
                     sent_frames, quiet = frames, 0.0
-                    yield b"data: " + orjson.dumps(self.snapshot(), option=orjson.OPT_SERIALIZE_NUMPY) + b"\n\n"
+                    yield b"data: " + orjson.dumps(self.snapshot()) + b"\n\n"
                 elif quiet >= HEARTBEAT_S:
                     quiet = 0.0
                     yield b": idle\n\n"
@@ -100,7 +100,8 @@ def snapshot(controller) -> dict:
     Map coordinates are metres, x east, y north (the map image is north-up, 1 px per cell).
     """
     state, telemetry, memory = controller.state, controller.last_telemetry, controller.state.navigation
-    status = controller.status()
+    status = {key: float(value) if isinstance(value, np.floating) else value
+              for key, value in controller.status().items()}
     command = controller.last_command
     size = state.worldmap.size
     path = memory.path[memory.path_index:] if memory.path is not None else np.zeros((0, 2))

@@ -3,7 +3,7 @@
 Each usable csv row's image is classified with the row's logged pose and added to a fresh
 world map, exactly as the controller does while driving. Bad rows (corrupt fields, missing
 or unreadable images) are skipped and counted, never fatal. Writes ``OUT/metrics.json``,
-``OUT/worldmap.png`` and, unless ``--no-video``, ``OUT/mosaic.mp4``.
+``OUT/worldmap.png`` and, unless ``--no-video``, ``OUT/mosaic.mp4`` (see :class:`ReplayVideo`).
 """
 
 from __future__ import annotations
@@ -26,10 +26,11 @@ from rover.perception import IMAGE_HEIGHT, IMAGE_WIDTH, Perceiver, Pose, WorldMa
 from rover.protocol import decode_jpeg
 from rover.recording import Recording, RecordingError, SkippedRow, read_recording
 from rover.supporting_functions import map_metrics, map_overlay
+from rover.video import FRAME_INTERVAL, SPEEDUP, VideoWriter, crop_view, draw_map_layers, label, map_view, text_panel
 
 log = logging.getLogger(__name__)
 
-VIDEO_FPS = 25  # the recorder's rate (sim-facts §7)
+RECORDER_FPS = 25  # the recorder's rate (sim-facts §7): a row's recording time is its index / this
 
 
 @dataclass
@@ -100,7 +101,7 @@ def prefetch_frames(frames, depth: int = 8):
 
 
 def replay(recording: Recording, config: Config, ground_truth: np.ndarray | None = None,
-           video: cv2.VideoWriter | None = None, progress: bool = True) -> ReplayResult:
+           video: ReplayVideo | None = None, progress: bool = True) -> ReplayResult:
     """Perceive every usable frame of ``recording`` with its logged pose into a fresh world map."""
     perceiver = Perceiver(config.perception, config.mapping)
     worldmap = WorldMap(config.mapping.world_size, config.mapping)
@@ -116,29 +117,56 @@ def replay(recording: Recording, config: Config, ground_truth: np.ndarray | None
         result.frames_used += 1
         result.frames_mapped += perception.mapped
         if video is not None:
-            video.write(cv2.cvtColor(mosaic(image, perceiver.warp(image, pose), perception.vision_image,
-                                            worldmap, ground_truth, pose), cv2.COLOR_RGB2BGR))
+            video.add(frame, image, perceiver, perception, result)
     return result
 
 
-def mosaic(camera: np.ndarray, warped: np.ndarray, vision: np.ndarray, worldmap: WorldMap,
-           ground_truth: np.ndarray | None, pose: Pose) -> np.ndarray:
-    """One video frame (RGB, 320 x 1280): camera | warped | thresholded | map overlay with the rover."""
-    overlay = map_overlay(worldmap.image(), ground_truth)
-    size = overlay.shape[0]
-    cv2.circle(overlay, (int(pose.x), size - 1 - int(pose.y)), 2, (255, 255, 255), -1)
-    side = IMAGE_HEIGHT
-    panel = np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8)
-    panel[:, (IMAGE_WIDTH - side) // 2:(IMAGE_WIDTH + side) // 2] = cv2.resize(overlay, (side, side),
-                                                                                interpolation=cv2.INTER_NEAREST)
-    return np.hstack([camera, warped, vision, panel])
+class ReplayVideo:
+    """mosaic.mp4: camera | warped | thresholded above; the map (trail, rocks, rover) and a text panel below.
 
+    Paced like run.mp4 (:mod:`rover.video`): a frame every FRAME_INTERVAL s of recording time.
+    """
 
-def open_video(path: Path) -> cv2.VideoWriter:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), VIDEO_FPS, (4 * IMAGE_WIDTH, IMAGE_HEIGHT))
-    if not writer.isOpened():
-        raise ConfigError(f"{path}: cannot open an mp4v video writer")
-    return writer
+    SIZE = (3 * IMAGE_WIDTH, IMAGE_HEIGHT + 2 * IMAGE_HEIGHT)  # 960 x 480; the map quarter is 320 x 320
+
+    def __init__(self, path: Path, ground_truth: np.ndarray | None, world_size: int):
+        self.writer = VideoWriter(path, self.SIZE)
+        self.ground_truth = ground_truth
+        self.view = map_view(ground_truth) if ground_truth is not None else (0, 0, world_size)
+        self.trail: list[tuple[float, float]] = []
+        self.next_time = 0.0
+
+    def add(self, frame, image: np.ndarray, perceiver: Perceiver, perception, result: ReplayResult) -> None:
+        """Note the frame's pose for the trail; draw it when its recording time is due."""
+        self.trail.append((frame.x, frame.y))
+        elapsed = (frame.row - 2) / RECORDER_FPS
+        if elapsed < self.next_time:
+            return
+        self.next_time = (int(elapsed / FRAME_INTERVAL) + 1) * FRAME_INTERVAL
+        pose = Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)
+        worldmap = result.worldmap
+        picture = crop_view(map_overlay(worldmap.image(), self.ground_truth), self.view)
+        picture = cv2.resize(picture, (2 * IMAGE_HEIGHT, 2 * IMAGE_HEIGHT), interpolation=cv2.INTER_NEAREST)
+        draw_map_layers(picture, self.view, trail=self.trail, rocks=worldmap.rock_positions(),
+                        rover=(frame.x, frame.y, frame.yaw))
+        lines = [(f"{elapsed:6.1f} s of recording   video {SPEEDUP:g}x", (255, 255, 255)),
+                 f"row {frame.row}   frames used {result.frames_used}, on the map {result.frames_mapped}",
+                 f"x {frame.x:.1f}  y {frame.y:.1f}  yaw {frame.yaw:.0f}  pitch {frame.pitch:.1f}  roll {frame.roll:.1f}",
+                 f"speed {frame.speed:.2f} m/s   throttle {frame.throttle:.2f}   brake {frame.brake:.2f}",
+                 f"steer {frame.steering_angle:+.1f} deg",
+                 f"rocks located {len(worldmap.rock_positions())}"]
+        if self.ground_truth is not None:
+            metrics = map_metrics(worldmap.image(), self.ground_truth)
+            lines.append(f"mapped {metrics.mapped_pct:.1f} %   fidelity {metrics.fidelity_pct:.1f} %")
+        lines += ["", ("map: navigable blue, obstacle red, ground truth green", (170, 170, 170)),
+                  ("trail grey, rocks yellow, rover white", (170, 170, 170))]
+        top = np.hstack([label(image.copy(), "camera"), label(perceiver.warp(image, pose), "warped"),
+                         label(perception.vision_image.copy(), "thresholded")])
+        bottom = np.hstack([label(picture, "map"), text_panel(lines, (2 * IMAGE_WIDTH, 2 * IMAGE_HEIGHT))])
+        self.writer.add(np.vstack([top, bottom]))
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 def write_outputs(result: ReplayResult, ground_truth: np.ndarray | None, out: Path) -> dict:
@@ -174,12 +202,12 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"{out}: cannot create the output folder: {exc}") from None
-    video = None if args.no_video else open_video(out / "mosaic.mp4")
+    video = None if args.no_video else ReplayVideo(out / "mosaic.mp4", truth, config.mapping.world_size)
     try:
         result = replay(recording, config, truth, video)
     finally:
         if video is not None:
-            video.release()
+            video.close()
     metrics = write_outputs(result, truth, out)
     score = "" if truth is None else f", mapped {metrics['mapped_pct']}% at fidelity {metrics['fidelity_pct']}%"
     sys.stdout.write(f"{metrics['frames_used']} of {metrics['frames']} frames used ({metrics['frames_skipped']} "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -13,6 +14,7 @@ import pytest
 from rover.config import ConfigError, load_config
 from rover.sim.dynamics import BodyState, Control
 from rover.sim.mission import MissionOptions, MissionTracker, run_mission
+from rover.video import FPS, FRAME_INTERVAL
 
 REPORT_KEYS = {"world", "seed", "sim_time_s", "wall_time_s", "frames", "mapped_pct", "fidelity_pct",
                "samples_total", "samples_located", "samples_collected", "returned_home",
@@ -29,7 +31,14 @@ def test_short_closed_loop_mission_over_the_socket_writes_the_report(tmp_path):
     assert report["mapped_pct"] > 0 and report["fidelity_pct"] > 50
     assert cv2.imread(str(tmp_path / "map.png")) is not None
     video = cv2.VideoCapture(str(tmp_path / "run.mp4"))
-    assert video.isOpened() and video.get(cv2.CAP_PROP_FRAME_COUNT) > 10
+    assert video.isOpened() and video.get(cv2.CAP_PROP_FPS) == FPS
+    assert int(video.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little") in (b"avc1", b"VP90")  # both play in Chromium
+    # Real-time-proportional: one frame per FRAME_INTERVAL simulated seconds, from t = 0.
+    assert video.get(cv2.CAP_PROP_FRAME_COUNT) == math.floor(report["sim_time_s"] / FRAME_INTERVAL) + 1
+    ok, frame = video.read()
+    assert ok and frame.shape == (480, 640, 3)
+    quarters = [frame[:160, :320], frame[:160, 320:], frame[160:, :320], frame[160:, 320:]]
+    assert all(quarter.std() > 10 for quarter in quarters)  # camera, vision, map, text: none left black
 
 
 @pytest.mark.parametrize("in_process, max_time", [(True, 15.0), (False, 8.0)])

@@ -79,8 +79,8 @@ def test_broken_rows_are_skipped_and_counted(dataset_dir, tmp_path):
         if not ok:
             break
         frames += 1
-        assert frame.shape == (160, 1280, 3)
-    assert frames == 2
+        assert frame.shape == (480, 960, 3)
+    assert frames == 1  # rows 2 and 7 lie 0.2 s apart in recording time: one frame a second of it
 
 
 def test_folder_without_csv_exits_2_naming_it(tmp_path, caplog):
