@@ -125,8 +125,10 @@ def test_dashboard_shows_the_live_mission_in_chromium(browser, mission):
     assert screenshot.std() > 20 and len(colours) > 50, "the screenshot is (nearly) blank"
     map_shot = cv2.imdecode(np.frombuffer(browser.find_element("id", "map").screenshot_as_png, np.uint8),
                             cv2.IMREAD_COLOR)
-    navigable = (map_shot[..., 0] > 150) & (map_shot[..., 2] < 120)  # BGR: the map's blue
-    assert navigable.sum() > 100, "no navigable ground drawn on the map"
+    blue, green, red = (map_shot[..., i].astype(int) for i in range(3))
+    navigable = (blue > 50) & (blue > red + 20) & (blue > green)  # the map's navigable blue, dim while few votes
+    assert navigable.any(), "no navigable ground drawn on the map"
+    assert (map_shot.max(axis=2) > 40).sum() > 10000, "the map is (nearly) black"  # the truth alone: 1993 cells, 9 px each
     keep = os.environ.get("ROVER_DASHBOARD_SCREENSHOT")
     if keep:
         Path(keep).write_bytes(png)
