@@ -12,6 +12,7 @@ snapshot as JSON (``rover mission`` builds its video from it).
 
 from __future__ import annotations
 
+import time
 from importlib import resources
 from typing import Callable
 
@@ -29,6 +30,7 @@ PAGE = "index.html"
 OVERLAY_COLOURS = np.array([(0, 0, 0), (230, 40, 40), (255, 220, 0), (40, 120, 255)], np.uint8)  # by class code
 OVERLAY_WEIGHT = 0.45  # share of the class colour in the camera overlay
 TRAIL_FLOOR = np.array((110, 110, 110), np.uint8)  # the least brightness of a cell the rover drove over
+MAP_PERIOD_S = 0.5  # [s] the map image (its PNG is most of a snapshot's cost) is redrawn at most this often
 HEARTBEAT_S = 5.0  # [s] an SSE comment this often while no new frame comes, so a closed tab is noticed
 
 
@@ -39,10 +41,13 @@ class Dashboard:
     a stream must never block the thread that answers the simulator.
     """
 
-    def __init__(self, controller, sleep: Callable[[float], None], period: float = 0.1):
+    def __init__(self, controller, sleep: Callable[[float], None], period: float = 0.1,
+                 clock: Callable[[], float] = time.monotonic):
         self.controller = controller
         self.sleep = sleep
         self.period = period
+        self.clock = clock
+        self._map: tuple[float, str] | None = None  # (clock, data URI) of the last map image drawn
         self.snapshots = 0  # built so far (for tests: none while nobody watches)
         self.streams = 0  # open event streams
         folder = resources.files("rover").joinpath("static", "dashboard")
@@ -55,8 +60,14 @@ class Dashboard:
         app.add_url_rule("/dashboard/state", "dashboard_state", self._state)
 
     def snapshot(self) -> dict:
+        """:func:`snapshot`, its map image reused (by every stream) for MAP_PERIOD_S."""
         self.snapshots += 1
-        return snapshot(self.controller)
+        now = self.clock()
+        if self._map is not None and now - self._map[0] < MAP_PERIOD_S:
+            return {**snapshot(self.controller, with_map=False), "map": self._map[1]}
+        data = snapshot(self.controller)
+        self._map = (now, data["map"])
+        return data
 
     def _page(self) -> Response:
         return Response(self._files[PAGE], mimetype="text/html", headers={"Cache-Control": "no-cache"})
@@ -94,8 +105,8 @@ class Dashboard:
             self.streams -= 1
 
 
-def snapshot(controller) -> dict:
-    """Everything the page shows, as JSON-able values; images as data URIs.
+def snapshot(controller, with_map: bool = True) -> dict:
+    """Everything the page shows, as JSON-able values; images as data URIs (``map`` None unless ``with_map``).
 
     Map coordinates are metres, x east, y north (the map image is north-up, 1 px per cell).
     """
@@ -119,7 +130,7 @@ def snapshot(controller) -> dict:
         "goal": goal,
         "rocks": [[round(x, 1), round(y, 1)] for x, y in state.rocks_located],
         "samples": [[round(x, 1), round(y, 1), (x, y) not in remaining] for x, y in state.sample_positions],
-        "map": "data:image/png;base64," + _png_b64(map_picture(controller)),
+        "map": "data:image/png;base64," + _png_b64(map_picture(controller)) if with_map else None,
         "camera": None,
         "vision": None,
     }

@@ -3,7 +3,8 @@
 Each usable csv row's image is classified with the row's logged pose and added to a fresh
 world map, exactly as the controller does while driving. Bad rows (corrupt fields, missing
 or unreadable images) are skipped and counted, never fatal. Writes ``OUT/metrics.json``,
-``OUT/worldmap.png`` and, unless ``--no-video``, ``OUT/mosaic.mp4`` (see :class:`ReplayVideo`).
+``OUT/worldmap.png`` and, unless ``--no-video``, ``OUT/mosaic.mp4`` or ``OUT/mosaic.webm`` (see
+:class:`ReplayVideo`).
 """
 
 from __future__ import annotations
@@ -122,15 +123,14 @@ def replay(recording: Recording, config: Config, ground_truth: np.ndarray | None
 
 
 class ReplayVideo:
-    """mosaic.mp4: camera | warped | thresholded above; the map (trail, rocks, rover) and a text panel below.
-
-    Paced like run.mp4 (:mod:`rover.video`): a frame every FRAME_INTERVAL s of recording time.
+    """mosaic.mp4 or mosaic.webm: camera | warped | thresholded above; the map (trail, rocks, rover) and a
+    text panel below. Codec and pace as :mod:`rover.video`: a frame every FRAME_INTERVAL s of recording time.
     """
 
     SIZE = (3 * IMAGE_WIDTH, IMAGE_HEIGHT + 2 * IMAGE_HEIGHT)  # 960 x 480; the map quarter is 320 x 320
 
-    def __init__(self, path: Path, ground_truth: np.ndarray | None, world_size: int):
-        self.writer = VideoWriter(path, self.SIZE)
+    def __init__(self, stem: Path, ground_truth: np.ndarray | None, world_size: int):
+        self.writer = VideoWriter(stem, self.SIZE)
         self.ground_truth = ground_truth
         self.view = map_view(ground_truth) if ground_truth is not None else (0, 0, world_size)
         self.trail: list[tuple[float, float]] = []
@@ -151,7 +151,8 @@ class ReplayVideo:
                         rover=(frame.x, frame.y, frame.yaw))
         lines = [(f"{elapsed:6.1f} s of recording   video {SPEEDUP:g}x", (255, 255, 255)),
                  f"row {frame.row}   frames used {result.frames_used}, on the map {result.frames_mapped}",
-                 f"x {frame.x:.1f}  y {frame.y:.1f}  yaw {frame.yaw:.0f}  pitch {frame.pitch:.1f}  roll {frame.roll:.1f}",
+                 f"x {frame.x:.1f}  y {frame.y:.1f}  yaw {frame.yaw:.0f}  pitch {frame.pitch:.1f}  "
+                 f"roll {frame.roll:.1f}",
                  f"speed {frame.speed:.2f} m/s   throttle {frame.throttle:.2f}   brake {frame.brake:.2f}",
                  f"steer {frame.steering_angle:+.1f} deg",
                  f"rocks located {len(worldmap.rock_positions())}"]
@@ -186,7 +187,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ground-truth", metavar="PNG", help="ground-truth map (map_bw.png) to score against")
     parser.add_argument("--config", metavar="FILE", help="TOML file overlaid on the shipped defaults")
     parser.add_argument("--out", metavar="DIR", default="replay-out", help="output folder (default: replay-out/)")
-    parser.add_argument("--no-video", action="store_true", help="skip OUT/mosaic.mp4")
+    parser.add_argument("--no-video", action="store_true", help="skip OUT/mosaic.mp4 (or .webm)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -202,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"{out}: cannot create the output folder: {exc}") from None
-    video = None if args.no_video else ReplayVideo(out / "mosaic.mp4", truth, config.mapping.world_size)
+    video = None if args.no_video else ReplayVideo(out / "mosaic", truth, config.mapping.world_size)
     try:
         result = replay(recording, config, truth, video)
     finally:

@@ -1,8 +1,11 @@
-"""Videos that read on their own (``rover mission``'s run.mp4, ``rover replay``'s mosaic.mp4).
+"""Videos that read on their own (``rover mission``'s run video, ``rover replay``'s mosaic).
 
-* **Codec:** H.264 (``avc1``) in MP4 where this OpenCV build can write it, else VP9 (``vp09``)
-  in MP4, which Chromium, Firefox and common players open too. (The opencv-python wheels carry
-  no H.264 encoder; MPEG-4 Part 2, ``mp4v``, does not play in Chromium.)
+* **Codec:** H.264 (``avc1``) in MP4 where this OpenCV build can write it, else VP8 in WebM,
+  which Chromium, Firefox and common players open too; so the file is ``NAME.mp4`` or
+  ``NAME.webm``. The opencv-python wheels carry no H.264 encoder (only a hardware one that needs
+  a device); MPEG-4 Part 2 (``mp4v``) does not play in Chromium; VP9 (in MP4 or WebM) plays
+  but cost 4.5 times VP8's CPU here (90 against 20 ms a 640x480 frame, libvpx at OpenCV's
+  settings, which OPENCV_FFMPEG_WRITER_OPTIONS does not reach).
 * **Pace:** real-time-proportional, :data:`SPEEDUP` times real time at :data:`FPS` frames per
   second, one frame every :data:`FRAME_INTERVAL` mission seconds: a 9-minute mission is a
   54-second video.
@@ -33,7 +36,7 @@ from rover.config import ConfigError
 SPEEDUP = 10.0  # video plays this many times faster than the mission ran
 FPS = 10.0  # [frames/s] of video
 FRAME_INTERVAL = SPEEDUP / FPS  # [s] mission time between video frames
-CODECS = (("avc1", "H.264"), ("vp09", "VP9"))  # fourcc, name; the first this build writes is used
+CODECS = (("avc1", "H.264", ".mp4"), ("VP80", "VP8", ".webm"))  # fourcc, name, file suffix: the first that opens
 
 TRAIL = (200, 200, 215)
 PATH = (0, 229, 255)
@@ -46,12 +49,14 @@ _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
 class VideoWriter:
-    """An MP4 written from RGB frames by a worker thread, with the first codec of :data:`CODECS` that opens."""
+    """A video written from RGB frames by a worker thread, in the first codec of :data:`CODECS` that opens.
 
-    def __init__(self, path: str | Path, size: tuple[int, int], fps: float = FPS, backlog: int = 64):
-        self.path = Path(path)
+    ``stem`` is the file's path without its suffix; :attr:`path` is the file written.
+    """
+
+    def __init__(self, stem: str | Path, size: tuple[int, int], fps: float = FPS, backlog: int = 64):
         self.size = size  # (width, height)
-        self.writer, self.codec = open_writer(self.path, size, fps)
+        self.writer, self.codec, self.path = open_writer(Path(stem), size, fps)
         self.frames = 0
         self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=backlog)
         self._error: BaseException | None = None
@@ -83,30 +88,32 @@ class VideoWriter:
                     self._error = exc
 
 
-def open_writer(path: Path, size: tuple[int, int], fps: float) -> tuple[cv2.VideoWriter, str]:
-    """(writer, codec name) for :func:`video_codec`; ConfigError when it cannot open ``path``."""
-    fourcc, name = video_codec()
+def open_writer(stem: Path, size: tuple[int, int], fps: float) -> tuple[cv2.VideoWriter, str, Path]:
+    """(writer, codec name, path) for :func:`video_codec`; ConfigError when it cannot open the file."""
+    fourcc, name, suffix = video_codec()
+    path = stem.with_name(stem.name + suffix)
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
     if not writer.isOpened():
         raise ConfigError(f"{path}: cannot open a {name} video writer")
-    return writer, name
+    return writer, name, path
 
 
 @functools.cache
-def video_codec() -> tuple[str, str]:
-    """(fourcc, name): the first of :data:`CODECS` this OpenCV build writes into MP4, probed once.
+def video_codec() -> tuple[str, str, str]:
+    """(fourcc, name, suffix): the first of :data:`CODECS` this OpenCV build writes, probed once.
 
     FFmpeg writes its complaints about a missing encoder straight to file descriptor 2, past
     OpenCV's log level, so the probe runs with that descriptor on /dev/null.
     """
     with tempfile.TemporaryDirectory(prefix="rover-codec-") as scratch, _quiet_stderr():
-        for fourcc, name in CODECS:
-            probe = cv2.VideoWriter(str(Path(scratch) / "probe.mp4"), cv2.VideoWriter_fourcc(*fourcc), FPS, (64, 64))
+        for fourcc, name, suffix in CODECS:
+            probe = cv2.VideoWriter(str(Path(scratch) / f"probe{suffix}"), cv2.VideoWriter_fourcc(*fourcc), FPS,
+                                    (64, 64))
             opened = probe.isOpened()
             probe.release()
             if opened:
-                return fourcc, name
-    raise ConfigError("this OpenCV build writes none of " + ", ".join(n for _, n in CODECS) + " into MP4")
+                return fourcc, name, suffix
+    raise ConfigError("this OpenCV build writes none of " + ", ".join(c[1] for c in CODECS))
 
 
 @contextlib.contextmanager

@@ -128,7 +128,8 @@ def test_dashboard_shows_the_live_mission_in_chromium(browser, mission):
     blue, green, red = (map_shot[..., i].astype(int) for i in range(3))
     navigable = (blue > 50) & (blue > red + 20) & (blue > green)  # the map's navigable blue, dim while few votes
     assert navigable.any(), "no navigable ground drawn on the map"
-    assert (map_shot.max(axis=2) > 40).sum() > 10000, "the map is (nearly) black"  # the truth alone: 1993 cells, 9 px each
+    # The ground truth alone covers 1993 cells of 9 px.
+    assert (map_shot.max(axis=2) > 40).sum() > 10000, "the map is (nearly) black"
     keep = os.environ.get("ROVER_DASHBOARD_SCREENSHOT")
     if keep:
         Path(keep).write_bytes(png)

@@ -30,9 +30,11 @@ def test_short_closed_loop_mission_over_the_socket_writes_the_report(tmp_path):
     assert report["samples_total"] == 6 and report["dropped_commands"] == 0
     assert report["mapped_pct"] > 0 and report["fidelity_pct"] > 50
     assert cv2.imread(str(tmp_path / "map.png")) is not None
-    video = cv2.VideoCapture(str(tmp_path / "run.mp4"))
+    assert report["video"] in ("run.mp4", "run.webm")
+    video = cv2.VideoCapture(str(tmp_path / report["video"]))
     assert video.isOpened() and video.get(cv2.CAP_PROP_FPS) == FPS
-    assert int(video.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little") in (b"avc1", b"VP90")  # both play in Chromium
+    codec = {"run.mp4": b"avc1", "run.webm": b"VP80"}[report["video"]]  # H.264 or VP8: both play in Chromium
+    assert int(video.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little") == codec
     # Real-time-proportional: one frame per FRAME_INTERVAL simulated seconds, from t = 0.
     assert video.get(cv2.CAP_PROP_FRAME_COUNT) == math.floor(report["sim_time_s"] / FRAME_INTERVAL) + 1
     ok, frame = video.read()

@@ -72,7 +72,9 @@ def test_broken_rows_are_skipped_and_counted(dataset_dir, tmp_path):
     assert "X_Position" in reasons[3]
     assert "robocam_missing.jpg" in reasons[4]
     assert "unreadable" in reasons[5]
-    video = cv2.VideoCapture(str(out / "mosaic.mp4"))
+    (written,) = out.glob("mosaic.*")
+    assert written.name in ("mosaic.mp4", "mosaic.webm")
+    video = cv2.VideoCapture(str(written))
     frames = 0
     while True:
         ok, frame = video.read()

@@ -4,7 +4,7 @@
 simulator against it over the socket until every sample is home (collected, and the rover
 stopped within 3 m of the start) or ``max_time`` simulated seconds pass, then scores the
 controller's own map (fetched from its ``/map``) against the world's ground truth and writes
-``report.json``, ``map.png`` and (unless disabled) ``run.mp4`` into the output directory.
+``report.json``, ``map.png`` and (unless disabled) ``run.mp4`` or ``run.webm`` into the output directory.
 ``in_process=True`` runs the controller in this process instead (no sockets; the fast loop for
 tuning). The report is a function of (world, seed, config) only, apart from ``wall_time_s``.
 """
@@ -38,7 +38,8 @@ from rover.sim.simulator import RoverSim
 from rover.supporting_functions import map_metrics
 from rover.sim.world import World, generate_world, unity_world
 from rover.video import (
-    FRAME_INTERVAL, GOAL, PATH, ROCK, SAMPLE, SPEEDUP, VideoWriter, crop_view, draw_map_layers, label, map_view, text_panel,
+    FRAME_INTERVAL, GOAL, PATH, ROCK, SAMPLE, SPEEDUP, VideoWriter, crop_view, draw_map_layers, label, map_view,
+    text_panel,
 )
 
 log = logging.getLogger(__name__)
@@ -272,7 +273,7 @@ def map_comparison(worldmap: np.ndarray, ground_truth: np.ndarray, scale: int = 
 
 
 class MissionVideo:
-    """run.mp4: camera | vision over map | text, one frame every :data:`rover.video.FRAME_INTERVAL` simulated s.
+    """run.mp4 or run.webm (codec and pace as :mod:`rover.video`): camera | vision above, map | text below.
 
     The vision, mode, path, goal and located rocks are the controller's (its dashboard snapshot);
     the camera, trail and pose are the simulator's; mapped / fidelity score the controller's map.
@@ -280,8 +281,8 @@ class MissionVideo:
 
     SIZE = (640, 480)  # quarters: camera 320x160, vision 320x160 above; map 320x320, text 320x320 below
 
-    def __init__(self, path: Path, world: World, options: MissionOptions):
-        self.writer = VideoWriter(path, self.SIZE)
+    def __init__(self, stem: Path, world: World, options: MissionOptions):
+        self.writer = VideoWriter(stem, self.SIZE)
         self.world = world
         self.title = f"{world.name} seed {options.seed}"
         self.trail: list[tuple[float, float]] = []
@@ -347,7 +348,7 @@ def run_mission(options: MissionOptions) -> dict:
     sim = RoverSim(world, culture=options.culture, frame_dt=options.frame_dt)
     sim.reset(seed=options.seed)
     tracker = MissionTracker(start=world.start)
-    video = MissionVideo(out / "run.mp4", world, options) if options.video else None
+    video = MissionVideo(out / "run", world, options) if options.video else None
     if options.in_process:
         drive = InProcessDrive(config)
     else:
@@ -421,6 +422,7 @@ def run_mission(options: MissionOptions) -> dict:
         "controller_bad_telemetry": status.get("bad_telemetry"),
         "all_home": progress["done"],
         "frozen_by_pickup": progress["frozen"],
+        "video": None if video is None else video.writer.path.name,
         "options": {**asdict(options), "config": asdict(config)},
     }
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
@@ -442,8 +444,9 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_world_arguments(parser)
     parser.add_argument("--config", metavar="FILE", help="controller TOML overlaid on the shipped configuration")
-    parser.add_argument("--out", default="mission_out", metavar="DIR", help="where report.json, map.png, run.mp4 go")
-    parser.add_argument("--no-video", action="store_true", help="skip run.mp4")
+    parser.add_argument("--out", default="mission_out", metavar="DIR",
+                        help="where report.json, map.png and the video go")
+    parser.add_argument("--no-video", action="store_true", help="skip the video")
     parser.add_argument("--max-time", type=float, default=900.0, help="simulated seconds before giving up")
     parser.add_argument("--in-process", action="store_true", help="run the controller in this process (no sockets)")
 
