@@ -48,8 +48,6 @@ class Dashboard:
         self.period = period
         self.clock = clock
         self._map: tuple[float, str] | None = None  # (clock, data URI) of the last map image drawn
-        self.snapshots = 0  # built so far (for tests: none while nobody watches)
-        self.streams = 0  # open event streams
         folder = resources.files("rover").joinpath("static", "dashboard")
         self._files = {name: folder.joinpath(name).read_bytes() for name in (PAGE, *ASSETS)}
 
@@ -61,7 +59,6 @@ class Dashboard:
 
     def snapshot(self) -> dict:
         """:func:`snapshot`, its map image reused (by every stream) for MAP_PERIOD_S."""
-        self.snapshots += 1
         now = self.clock()
         if self._map is not None and now - self._map[0] < MAP_PERIOD_S:
             return {**snapshot(self.controller, with_map=False), "map": self._map[1]}
@@ -87,22 +84,18 @@ class Dashboard:
                         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
     def _stream(self):
-        self.streams += 1
-        try:
-            yield b"retry: 1000\n\n"
-            sent_frames, quiet = -1, 0.0
-            while True:
-                frames = self.controller.state.frames
-                if frames != sent_frames:
-                    sent_frames, quiet = frames, 0.0
-                    yield b"data: " + orjson.dumps(self.snapshot()) + b"\n\n"
-                elif quiet >= HEARTBEAT_S:
-                    quiet = 0.0
-                    yield b": idle\n\n"
-                self.sleep(self.period)
-                quiet += self.period
-        finally:
-            self.streams -= 1
+        yield b"retry: 1000\n\n"
+        sent_frames, quiet = -1, 0.0
+        while True:
+            frames = self.controller.state.frames
+            if frames != sent_frames:
+                sent_frames, quiet = frames, 0.0
+                yield b"data: " + orjson.dumps(self.snapshot()) + b"\n\n"
+            elif quiet >= HEARTBEAT_S:
+                quiet = 0.0
+                yield b": idle\n\n"
+            self.sleep(self.period)
+            quiet += self.period
 
 
 def snapshot(controller, with_map: bool = True) -> dict:

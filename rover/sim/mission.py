@@ -217,7 +217,7 @@ class InProcessDrive:
     def snapshot(self) -> dict:
         from rover.dashboard import snapshot
 
-        return snapshot(self.controller)
+        return snapshot(self.controller, with_map=False)  # the video draws its map from map()
 
     def close(self) -> None:
         pass
