@@ -23,8 +23,7 @@ function setImage(id, uri) {
   if (uri && image.getAttribute("src") !== uri) image.setAttribute("src", uri);
 }
 
-// map metres (x east, y north) -> overlay coordinates (y down)
-function sx(x) { return x; }
+// The overlay's x is the map's x [m]; its y runs down, the map's y (north) up.
 function sy(y) { return worldSize - y; }
 
 function circles(group, points, radius, classOf) {
@@ -33,7 +32,7 @@ function circles(group, points, radius, classOf) {
   while (node.childElementCount < points.length) node.appendChild(document.createElementNS(SVG_NS, "circle"));
   points.forEach((p, i) => {
     const c = node.children[i];
-    c.setAttribute("cx", sx(p[0]).toFixed(1));
+    c.setAttribute("cx", p[0].toFixed(1));
     c.setAttribute("cy", sy(p[1]).toFixed(1));
     c.setAttribute("r", radius);
     c.setAttribute("class", classOf ? classOf(p) : "");
@@ -43,18 +42,18 @@ function circles(group, points, radius, classOf) {
 function drawOverlay(s) {
   worldSize = s.world_size;
   byId("overlay").setAttribute("viewBox", `0 0 ${worldSize} ${worldSize}`);
-  const points = s.path.map((p) => `${sx(p[0]).toFixed(1)},${sy(p[1]).toFixed(1)}`);
-  if (points.length && s.x !== null) points.unshift(`${sx(s.x).toFixed(1)},${sy(s.y).toFixed(1)}`);
+  const points = s.path.map((p) => `${p[0].toFixed(1)},${sy(p[1]).toFixed(1)}`);
+  if (points.length && s.x !== null) points.unshift(`${s.x.toFixed(1)},${sy(s.y).toFixed(1)}`);
   byId("path").setAttribute("points", points.join(" "));
   const goal = byId("goal");
-  goal.setAttribute("cx", s.goal ? sx(s.goal[0]).toFixed(1) : -10);
+  goal.setAttribute("cx", s.goal ? s.goal[0].toFixed(1) : -10);
   goal.setAttribute("cy", s.goal ? sy(s.goal[1]).toFixed(1) : -10);
-  if (s.home) byId("home").setAttribute("transform", `translate(${sx(s.home[0]).toFixed(1)},${sy(s.home[1]).toFixed(1)})`);
+  if (s.home) byId("home").setAttribute("transform", `translate(${s.home[0].toFixed(1)},${sy(s.home[1]).toFixed(1)})`);
   circles("rocks", s.rocks, 1.3);
   circles("samples", s.samples, 2.4, (p) => (p[2] ? "collected" : ""));
   if (s.x !== null) {
     byId("rover").setAttribute("transform",
-      `translate(${sx(s.x).toFixed(2)},${sy(s.y).toFixed(2)}) rotate(${(-s.yaw).toFixed(1)})`);
+      `translate(${s.x.toFixed(2)},${sy(s.y).toFixed(2)}) rotate(${(-s.yaw).toFixed(1)})`);
   }
 }
 
