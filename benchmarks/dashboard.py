@@ -6,8 +6,9 @@ block by block (so that load from other processes hits each alike):
 
 * ``unwatched``: no dashboard open;
 * ``watched``: one reader of ``/dashboard/events`` reading everything (its update rate is reported);
-* ``stalled``: one stream opened and never read, held open across all its blocks (a browser tab
-  that stopped reading; once the socket buffers fill, its writes wait).
+* ``stalled``: one stream opened and never read (a browser tab that stopped reading). The server
+  writes to it until the socket buffers are full (megabytes on loopback, longer than a block
+  lasts), then its green thread waits on the write and builds nothing more.
 
 Reported per condition: the median round trip and the drive process's CPU per round trip; also
 the snapshot's own cost, timed in this process on a controller that has seen the same frames.
@@ -109,17 +110,18 @@ def main() -> int:
     latencies = {name: [] for name in conditions}
     cpu = {name: 0.0 for name in conditions}
     reader_stats = {"events": 0, "seconds": 0.0, "bytes": 0}
-    stalled = open_stream(port, receive_buffer=4096)
-    stalled.setblocking(False)
     try:
         with LegacyClient("127.0.0.1", port, timeout=30) as client:
             index = 0
             for round_ in range(args.rounds):
                 for name in conditions[round_ % 3:] + conditions[:round_ % 3]:
                     reader = Reader(open_stream(port)) if name == "watched" else None
+                    stalled = open_stream(port, receive_buffer=4096) if name == "stalled" else None
                     if reader is not None:
                         reader.start()
-                        time.sleep(0.3)  # connected and streaming before timing starts
+                    time.sleep(0.3)  # streams connected before timing starts
+                    if reader is not None:
+                        reader.events = reader.bytes = 0
                     cpu_start, wall_start = process_cpu(server.pid), time.perf_counter()
                     for _ in range(args.frames):
                         frame, jpeg = frames[index % len(frames)]
@@ -135,6 +137,8 @@ def main() -> int:
                         reader.join(5)
                         reader_stats["events"] += reader.events
                         reader_stats["bytes"] += reader.bytes
+                    if stalled is not None:
+                        stalled.close()
         for name in conditions:
             ms = statistics.median(latencies[name]) * 1e3
             print(f"{name:9s}: round trip median {ms:.3f} ms, rover drive CPU "
@@ -143,7 +147,6 @@ def main() -> int:
         print(f"watched: {rate:.1f} updates/s, {reader_stats['bytes'] / max(reader_stats['events'], 1) / 1e3:.1f} kB "
               f"per update")
     finally:
-        stalled.close()
         server.send_signal(signal.SIGTERM)
         server.wait(10)
     full, light = (snapshot_cost(frames[:120], truth, with_map) for with_map in (True, False))
