@@ -34,7 +34,7 @@ def test_replay_of_the_udacity_dataset_beats_the_reference(dataset_dir, ground_t
     assert abs(x - 102.95) < 1.5 and abs(y - 96.36) < 1.5
     picture = cv2.imread(str(out / "worldmap.png"))
     assert picture.shape == (200, 200, 3)
-    assert not (out / "mosaic.mp4").exists()
+    assert not list(out.glob("mosaic.*"))
     assert "mapped" in capsys.readouterr().out
 
 
