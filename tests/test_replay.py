@@ -34,7 +34,7 @@ def test_replay_of_the_udacity_dataset_beats_the_reference(dataset_dir, ground_t
     assert abs(x - 102.95) < 1.5 and abs(y - 96.36) < 1.5
     picture = cv2.imread(str(out / "worldmap.png"))
     assert picture.shape == (200, 200, 3)
-    assert not (out / "mosaic.mp4").exists()
+    assert not list(out.glob("mosaic.*"))
     assert "mapped" in capsys.readouterr().out
 
 
@@ -72,15 +72,17 @@ def test_broken_rows_are_skipped_and_counted(dataset_dir, tmp_path):
     assert "X_Position" in reasons[3]
     assert "robocam_missing.jpg" in reasons[4]
     assert "unreadable" in reasons[5]
-    video = cv2.VideoCapture(str(out / "mosaic.mp4"))
+    (written,) = out.glob("mosaic.*")
+    assert written.name in ("mosaic.mp4", "mosaic.webm")
+    video = cv2.VideoCapture(str(written))
     frames = 0
     while True:
         ok, frame = video.read()
         if not ok:
             break
         frames += 1
-        assert frame.shape == (160, 1280, 3)
-    assert frames == 2
+        assert frame.shape == (480, 960, 3)
+    assert frames == 1  # rows 2 and 7 lie 0.2 s apart in recording time: one frame a second of it
 
 
 def test_folder_without_csv_exits_2_naming_it(tmp_path, caplog):
