@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     "calibrate": ("rover.calibrate", "find the perspective source points in a grid image"),
     "sim": ("rover.sim.cli", "run the headless simulator against a running controller"),
     "mission": ("rover.sim.mission", "a whole autonomous run on the headless simulator, with a report"),
+    "bench": ("rover.sim.bench", "a matrix of missions (configs x seeds x worlds) in parallel, summarised"),
     "config": ("rover.config_cli", "show the effective configuration"),
 }
 

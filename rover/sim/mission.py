@@ -283,7 +283,8 @@ def run_mission(options: MissionOptions) -> dict:
     video = _Video(out / "run.mp4", fps=1.0 / VIDEO_EVERY_S) if options.video else None
     drive = InProcessDrive(config) if options.in_process else DriveProcess(config_path, out / "drive.log")
     bar = tqdm(total=int(options.max_time), unit="sim s", disable=not options.progress, leave=False)
-    progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False}
+    progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False,
+                "all_collected_s": None}
     wall_start = time.monotonic()
 
     def on_frame(payload: dict | None, frame_info: dict) -> bool:
@@ -305,6 +306,8 @@ def run_mission(options: MissionOptions) -> dict:
                 and math.dist((body.x, body.z), world.start) <= HOME_RADIUS and body.horizontal_speed < 0.01)
         progress["frozen"] = progress["frozen"] or sim.pickup is not None and sim.pickup.objective is None
         progress["done"] = home
+        if progress["all_collected_s"] is None and frame_info["samples_collected"] == frame_info["samples_total"]:
+            progress["all_collected_s"] = round(now, 4)
         return home or now >= options.max_time or progress["frozen"]
 
     try:
@@ -342,6 +345,7 @@ def run_mission(options: MissionOptions) -> dict:
         "samples_total": sim.samples_total,
         "samples_located": status.get("samples_located"),
         "samples_collected": info["samples_collected"],
+        "all_collected_s": progress["all_collected_s"],
         "returned_home": bool(distance <= HOME_RADIUS and body.horizontal_speed < 0.01),
         "final_distance_to_start_m": round(distance, 3),
         "stuck_events": tracker.stuck_events,
