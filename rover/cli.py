@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "sim": ("rover.sim.cli", "run the headless simulator against a running controller"),
     "mission": ("rover.sim.mission", "a whole autonomous run on the headless simulator, with a report"),
     "bench": ("rover.sim.bench", "a matrix of missions (configs x seeds x worlds) in parallel, summarised"),
+    "tune": ("rover.sim.tune", "search config keys with Optuna over a bench matrix; writes the best config"),
     "config": ("rover.config_cli", "show the effective configuration"),
 }
 

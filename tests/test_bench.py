@@ -104,7 +104,7 @@ def test_interval_of_the_mean():
 @pytest.mark.parametrize("argv, message", [
     (["--unity-seeds", "0", "--worlds", "0"], "nothing to run"),
     (["--unity-seeds", "1", "--map", "/nonexistent/map_bw.png"], "--map: /nonexistent/map_bw.png not found"),
-    (["--unity-seeds", "0", "--worlds", "1", "--workers", "0"], "--workers must be at least 1"),
+    (["--unity-seeds", "0", "--worlds", "1", "--workers", "-1"], "--workers must not be negative"),
     (["--unity-seeds", "0", "--worlds", "1", "--config", "/nonexistent.toml"], "config file not found"),
 ])
 def test_bad_arguments_name_the_problem(argv, message, tmp_path, caplog):

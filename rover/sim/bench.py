@@ -139,6 +139,16 @@ def run_spec(spec: MissionSpec) -> dict:
     return report
 
 
+def run_here(specs: list[MissionSpec]) -> Iterator[dict | Exception]:
+    """Missions one after another in this process (``workers=0``): no pool start-up, and worlds stay
+    cached between calls, which suits many small matrices such as a tune's trials."""
+    for spec in specs:
+        try:
+            yield run_spec(spec)
+        except RuntimeError as exc:
+            yield exc
+
+
 def run_pool(specs: list[MissionSpec], workers: int) -> Iterator[dict | Exception]:
     """Missions in a pool of fresh (spawned) worker processes; reports in the order they finish."""
     context = multiprocessing.get_context("spawn")
@@ -195,8 +205,11 @@ def load_results(path: Path) -> dict[str, dict]:
 
 
 def run_bench(specs: list[MissionSpec], out_dir: str | Path, workers: int = 1, ray_address: str | None = None,
-              progress: bool = True) -> list[dict]:
+              progress: bool = True, plot: bool = True) -> list[dict]:
     """Run the matrix's missions not yet in ``OUT/results.jsonl``, then write the summary.
+
+    ``workers``: processes in the pool; 0 runs the missions in this process. ``ray_address``
+    instead sends them to Ray (see :func:`run_ray`). ``plot=False`` skips summary.png.
 
     Returns the reports of the whole matrix in matrix order. Raises RuntimeError when a mission
     failed (after the others ran and were written, so a rerun retries just the failed ones).
@@ -214,7 +227,7 @@ def run_bench(specs: list[MissionSpec], out_dir: str | Path, workers: int = 1, r
                  results_path, len(todo))
     failures = []
     if todo:
-        runner = run_ray(todo, ray_address) if ray_address else run_pool(todo, workers)
+        runner = run_ray(todo, ray_address) if ray_address else run_pool(todo, workers) if workers else run_here(todo)
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="mission", disable=not progress)
         with results_path.open("a", encoding="utf-8") as results, bar:
             for outcome in runner:
@@ -230,7 +243,9 @@ def run_bench(specs: list[MissionSpec], out_dir: str | Path, workers: int = 1, r
                                     f"{outcome['samples_collected']}/{outcome['samples_total']}")
     reports = [done[spec.key] for spec in specs if spec.key in done]
     if reports:
-        write_summary(reports, out)
+        (out / "summary.md").write_text(summary_markdown(reports), encoding="utf-8")
+        if plot:
+            summary_plot(reports, out / "summary.png")
     if failures:
         raise RuntimeError(f"{len(failures)} mission(s) failed (first: {failures[0]}); rerun to retry them")
     return reports
@@ -354,11 +369,6 @@ def summary_plot(reports: list[dict], path: Path) -> None:
     plt.close(figure)
 
 
-def write_summary(reports: list[dict], out: Path) -> None:
-    (out / "summary.md").write_text(summary_markdown(reports), encoding="utf-8")
-    summary_plot(reports, out / "summary.png")
-
-
 # -- command line ----------------------------------------------------------------------------------------
 def load_named_configs(names: list[str] | None) -> list[tuple[str, Config]]:
     """Each --config file (or ``shipped``, the defaults), loaded and checked before any mission runs."""
@@ -391,7 +401,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="decision.return_by on generated worlds, which have no time target "
                              "(benchmarks/missions.py: 780; 0: as configured)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
-                        help="worker processes (default: the core count, %(default)s)")
+                        help="worker processes (default: the core count, %(default)s; 0: in this process)")
     parser.add_argument("--ray", metavar="ADDRESS",
                         help="run the missions as Ray tasks on the cluster at ADDRESS ('auto', 'ray://HOST:10001', "
                              "or 'local' for a Ray started here); needs rover[ray]")
@@ -400,8 +410,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def specs_from_args(args: argparse.Namespace) -> list[MissionSpec]:
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    if args.workers < 0:
+        raise ConfigError(f"--workers must not be negative, got {args.workers}")
     if not 0 < args.frame_dt <= 1.0:
         raise ConfigError(f"--frame-dt must be within (0, 1] s, got {args.frame_dt}")
     if args.generated_return_by < 0:
