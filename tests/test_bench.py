@@ -65,7 +65,7 @@ def test_a_rerun_skips_finished_missions_and_redoes_a_cut_line(matrix, two_worke
     lines = (out / "results.jsonl").read_text().splitlines()
     results.write_text("\n".join(lines[:3]) + "\n" + lines[3][:40], encoding="utf-8")  # interrupted mid-write
     assert len(load_results(results)) == 3
-    again = run_bench(matrix, tmp_path, workers=1, progress=False)
+    again = run_bench(matrix, tmp_path, workers=0, progress=False)  # in this process: the pool's reports too
     kept = {json.loads(line)["key"]: json.loads(line) for line in lines[:3]}
     assert [r for r in again if r["key"] in kept] == [kept[r["key"]] for r in again if r["key"] in kept]
     assert comparable(again) == comparable(reports)
@@ -118,3 +118,16 @@ def test_two_identical_configs_are_refused(tmp_path):
     same.write_text("", encoding="utf-8")
     with pytest.raises(ConfigError, match="same configuration"):
         bench.load_named_configs(["shipped", str(same)])
+
+
+def test_ray_tasks_give_the_process_pool_results(matrix, two_worker_run, tmp_path):
+    """A real local Ray (2 CPUs), not a mock: the same 4 missions as Ray tasks."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        assert ray.cluster_resources()["CPU"] == 2
+        reports = run_bench(matrix, tmp_path, ray_address="auto", progress=False)
+    finally:
+        ray.shutdown()
+    assert comparable(reports) == comparable(two_worker_run[1])
+    assert {r["config_hash"] for r in reports} == {s.config_hash for s in matrix}

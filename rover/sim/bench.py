@@ -162,15 +162,19 @@ def run_pool(specs: list[MissionSpec], workers: int) -> Iterator[dict | Exceptio
                 future.cancel()
 
 
-def run_ray(specs: list[MissionSpec], address: str) -> Iterator[dict | Exception]:
-    """Missions as Ray tasks (one CPU each) on the cluster at ``address``, or on the Ray this process
-    already started (``ray.init``); reports in the order they finish."""
+def run_ray(specs: list[MissionSpec], address: str, local_cpus: int | None = None) -> Iterator[dict | Exception]:
+    """Missions as Ray tasks (one CPU each) on the cluster at ``address`` (``local``: a Ray started
+    here with ``local_cpus`` CPUs), or on the Ray this process already started; reports in the
+    order they finish. Every node needs rover installed and the Unity world files at the same path."""
     try:
         import ray
     except ImportError:
         raise ConfigError("--ray needs Ray: pip install 'rover[ray]'") from None
     if not ray.is_initialized():
-        ray.init(address=None if address == "local" else address, log_to_driver=False)
+        if address == "local":
+            ray.init(num_cpus=local_cpus, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
     task = ray.remote(num_cpus=1)(run_spec)
     pending = [task.remote(spec) for spec in specs]
     try:
@@ -227,7 +231,10 @@ def run_bench(specs: list[MissionSpec], out_dir: str | Path, workers: int = 1, r
                  results_path, len(todo))
     failures = []
     if todo:
-        runner = run_ray(todo, ray_address) if ray_address else run_pool(todo, workers) if workers else run_here(todo)
+        if ray_address:
+            runner = run_ray(todo, ray_address, local_cpus=workers or None)
+        else:
+            runner = run_pool(todo, workers) if workers else run_here(todo)
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="mission", disable=not progress)
         with results_path.open("a", encoding="utf-8") as results, bar:
             for outcome in runner:
@@ -403,8 +410,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
                         help="worker processes (default: the core count, %(default)s; 0: in this process)")
     parser.add_argument("--ray", metavar="ADDRESS",
-                        help="run the missions as Ray tasks on the cluster at ADDRESS ('auto', 'ray://HOST:10001', "
-                             "or 'local' for a Ray started here); needs rover[ray]")
+                        help="run the missions as Ray tasks on the cluster at ADDRESS ('auto', 'HOST:6379', "
+                             "'ray://HOST:10001', or 'local' for a Ray started here with --workers CPUs); "
+                             "needs rover[ray]")
     parser.add_argument("--out", default="bench_out", metavar="DIR",
                         help="results.jsonl, summary.md, summary.png go here (default: %(default)s)")
 
