@@ -120,7 +120,7 @@ class RoverSim:
     """The simulator core. Payloads in and out are the wire dicts; see the module docstring."""
 
     def __init__(self, world: World, params: SimParams = SimParams(), camera: CameraModel = CameraModel(),
-                 culture: str = "en", frame_dt: float = 0.04):
+                 culture: str = "en", frame_dt: float = 0.04, encode_camera: bool = True):
         if culture not in ("en", "de"):
             raise ValueError(f"culture must be 'en' or 'de', got {culture!r}")
         if not 0 < frame_dt <= 1.0:
@@ -129,6 +129,7 @@ class RoverSim:
         self.params = params
         self.culture = culture
         self.frame_dt = frame_dt
+        self.encode_camera = encode_camera  # False: telemetry's image is "", the frame only in last_frame
         self.renderer = Renderer(world, camera)
         self._last_view: tuple[CameraPose, bytes] | None = None
         self.np_random: np.random.Generator | None = None
@@ -299,7 +300,8 @@ class RoverSim:
         key = (pose, visible.tobytes())
         if key != self._last_view:
             self.last_frame = self.renderer.render(pose, visible)
-            self._last_jpeg = encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality)
+            self._last_jpeg = (encode_jpeg_b64(self.last_frame, self.renderer.model.jpeg_quality)
+                               if self.encode_camera else "")
             self._last_view = key
         return self._last_jpeg
 
