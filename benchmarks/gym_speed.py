@@ -22,8 +22,7 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
-import rover.sim.env  # noqa: F401  (registers the environment)
-from rover.sim.env import ENV_ID
+from rover.sim.env import ENV_ID  # importing it registers the environment
 
 
 def main(argv: list[str] | None = None) -> int:

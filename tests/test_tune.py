@@ -23,7 +23,7 @@ def test_a_four_trial_tune_stops_resumes_and_writes_a_config_that_loads(tmp_path
     space.write_text(SPACE, encoding="utf-8")
     argv = ["tune", str(space), "--worlds", "2", "--max-time", "4", "--workers", "0", "--out", str(tmp_path / "t")]
     assert cli.main([*argv, "--trials", "2"]) == 0
-    assert cli.main([*argv, "--trials", "4"]) == 0  # the same study, two more trials
+    assert cli.main([*argv, "--trials", "4", "--workers", "2"]) == 0  # the same study, two more, in a pool
     study = optuna.load_study(study_name="rover", storage=f"sqlite:///{tmp_path / 't' / 'study.db'}")
     trials = study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))
     assert len(trials) == 4

@@ -28,9 +28,9 @@ import statistics
 import tempfile
 import time
 import tomllib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -145,21 +145,29 @@ def run_here(specs: list[MissionSpec]) -> Iterator[dict | Exception]:
     for spec in specs:
         try:
             yield run_spec(spec)
-        except RuntimeError as exc:
+        except Exception as exc:  # as a pool reports a worker's exception: logged, the rest go on
             yield exc
 
 
-def run_pool(specs: list[MissionSpec], workers: int) -> Iterator[dict | Exception]:
-    """Missions in a pool of fresh (spawned) worker processes; reports in the order they finish."""
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(specs))), mp_context=context) as pool:
-        futures = [pool.submit(run_spec, spec) for spec in specs]
-        try:
-            for future in as_completed(futures):
-                yield future.exception() or future.result()
-        finally:
-            for future in futures:
-                future.cancel()
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of fresh (spawned) worker processes; keep one open across calls to keep their worlds cached."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def run_pool(specs: list[MissionSpec], workers: int, pool: ProcessPoolExecutor | None = None
+             ) -> Iterator[dict | Exception]:
+    """Missions in ``pool``, else in a pool of their own; reports in the order they finish."""
+    own = pool is None
+    pool = worker_pool(max(1, min(workers, len(specs)))) if own else pool
+    futures = [pool.submit(run_spec, spec) for spec in specs]
+    try:
+        for future in as_completed(futures):
+            yield future.exception() or future.result()
+    finally:
+        for future in futures:
+            future.cancel()
+        if own:
+            pool.shutdown()
 
 
 def run_ray(specs: list[MissionSpec], address: str, local_cpus: int | None = None) -> Iterator[dict | Exception]:
@@ -209,11 +217,12 @@ def load_results(path: Path) -> dict[str, dict]:
 
 
 def run_bench(specs: list[MissionSpec], out_dir: str | Path, workers: int = 1, ray_address: str | None = None,
-              progress: bool = True, plot: bool = True) -> list[dict]:
+              progress: bool = True, plot: bool = True, pool: ProcessPoolExecutor | None = None) -> list[dict]:
     """Run the matrix's missions not yet in ``OUT/results.jsonl``, then write the summary.
 
-    ``workers``: processes in the pool; 0 runs the missions in this process. ``ray_address``
-    instead sends them to Ray (see :func:`run_ray`). ``plot=False`` skips summary.png.
+    ``workers``: processes in the pool (``pool``, an open :func:`worker_pool`, else one of its
+    own); 0 runs the missions in this process. ``ray_address`` instead sends them to Ray (see
+    :func:`run_ray`). ``plot=False`` skips summary.png.
 
     Returns the reports of the whole matrix in matrix order. Raises RuntimeError when a mission
     failed (after the others ran and were written, so a rerun retries just the failed ones).
@@ -234,7 +243,7 @@ def run_bench(specs: list[MissionSpec], out_dir: str | Path, workers: int = 1, r
         if ray_address:
             runner = run_ray(todo, ray_address, local_cpus=workers or None)
         else:
-            runner = run_pool(todo, workers) if workers else run_here(todo)
+            runner = run_pool(todo, workers, pool) if workers else run_here(todo)
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="mission", disable=not progress)
         with results_path.open("a", encoding="utf-8") as results, bar:
             for outcome in runner:
@@ -299,9 +308,9 @@ def summary_rows(reports: list[dict]) -> list[tuple[str, str, str, str, str]]:
         values = [float(r[field]) for r in reports]
         binary = isinstance(reports[0][field], bool)
         interval = interval95(values, binary)
-        spread = f"sd {statistics.stdev(values):.2f}, {min(values):.1f}–{max(values):.1f}" if len(values) > 1 else "–"
-        rows.append((label, f"{statistics.fmean(values):.2f}", f"{worse(values):.1f}",
-                     "–" if binary else spread,
+        spread = "–" if binary or len(values) < 2 else \
+            f"sd {statistics.stdev(values):.2f}, {min(values):.1f}–{max(values):.1f}"
+        rows.append((label, f"{statistics.fmean(values):.2f}", f"{worse(values):.1f}", spread,
                      f"{interval[0]:.2f}–{interval[1]:.2f}" if interval else "–"))
     return rows
 
@@ -388,7 +397,8 @@ def load_named_configs(names: list[str] | None) -> list[tuple[str, Config]]:
     return configs
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_unity_file_arguments(parser: argparse.ArgumentParser) -> None:
+    """--map, --heights, --spawns with the defaults of :func:`data_defaults` (``rover bench`` and ``rover tune``)."""
     defaults = data_defaults()
     parser.add_argument("--map", dest="map_path", metavar="PNG", default=str(defaults["map_path"]),
                         help="Unity world: ground-truth map_bw.png (default: %(default)s)")
@@ -396,6 +406,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Unity world: terrain heights [z][x] (default: %(default)s)")
     parser.add_argument("--spawns", dest="spawns_path", metavar="CSV", default=str(defaults["spawns_path"]),
                         help="Unity world: sample spawn points (default: %(default)s)")
+
+
+def unity_file_paths(args: argparse.Namespace) -> dict | None:
+    """The Unity world files from the arguments when Unity seeds are asked for, else None."""
+    if not args.unity_seeds:
+        return None
+    return {"map_path": args.map_path, "heights_path": args.heights_path, "spawns_path": args.spawns_path}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_unity_file_arguments(parser)
     parser.add_argument("--unity-seeds", type=int, default=5, metavar="N", help="Unity world, seeds 1..N (0: none)")
     parser.add_argument("--worlds", type=int, default=5, metavar="N",
                         help=f"generated worlds 1..N, rover seed {GENERATED_ROVER_SEED} (0: none)")
@@ -424,9 +445,8 @@ def specs_from_args(args: argparse.Namespace) -> list[MissionSpec]:
         raise ConfigError(f"--frame-dt must be within (0, 1] s, got {args.frame_dt}")
     if args.generated_return_by < 0:
         raise ConfigError(f"--generated-return-by must not be negative, got {args.generated_return_by}")
-    paths = {"map_path": args.map_path, "heights_path": args.heights_path, "spawns_path": args.spawns_path}
     return build_matrix(load_named_configs(args.config), args.unity_seeds, args.worlds, args.max_time,
-                        args.frame_dt, paths if args.unity_seeds else None, args.generated_return_by or None)
+                        args.frame_dt, unity_file_paths(args), args.generated_return_by or None)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -32,7 +32,8 @@ import warnings
 from pathlib import Path
 
 from rover.config import Config, ConfigError, config_from_dict, config_to_toml, load_config
-from rover.sim.bench import build_matrix, config_hash, data_defaults, run_bench, summary_markdown
+from rover.sim.bench import (add_unity_file_arguments, build_matrix, config_hash, run_bench, summary_markdown,
+                             unity_file_paths, worker_pool)
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +228,7 @@ def tune(space: list[Dimension], base: Config, out: str | Path, trials: int, uni
                              unity_paths=unity_paths)
         try:
             reports = run_bench(specs, trial_dir, workers=workers, ray_address=ray_address, progress=progress,
-                                plot=False)
+                                plot=False, pool=pool)
         except KeyboardInterrupt:
             trial.set_user_attr("interrupted", True)
             raise
@@ -239,8 +240,14 @@ def tune(space: list[Dimension], base: Config, out: str | Path, trials: int, uni
 
     remaining = trials - len(study.get_trials(deepcopy=False, states=finished))
     if remaining > 0:
-        study.optimize(objective, n_trials=remaining, catch=(RuntimeError,),
-                       callbacks=[optuna.study.MaxTrialsCallback(trials, states=finished)])
+        # One pool for the whole tune: its workers keep their worlds cached from trial to trial.
+        pool = worker_pool(workers) if workers and not ray_address else None
+        try:
+            study.optimize(objective, n_trials=remaining, catch=(RuntimeError,),
+                           callbacks=[optuna.study.MaxTrialsCallback(trials, states=finished)])
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
     return study
 
 
@@ -257,19 +264,16 @@ def write_best(study, base: Config, path: Path) -> Config:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    defaults = data_defaults()
     parser.add_argument("space", metavar="SPACE.toml", help="config keys and their ranges (see rover/sim/tune.py)")
     parser.add_argument("--trials", type=int, default=50, help="finished trials the study should hold (default 50)")
     parser.add_argument("--unity-seeds", type=int, default=0, metavar="N", help="Unity world seeds 1..N per trial")
     parser.add_argument("--worlds", type=int, default=4, metavar="N", help="generated worlds 1..N per trial")
     parser.add_argument("--max-time", type=float, default=900.0, metavar="S", help="simulated seconds per mission")
     parser.add_argument("--config", metavar="FILE", help="base config the trials overlay (default: shipped)")
-    parser.add_argument("--map", dest="map_path", default=str(defaults["map_path"]), metavar="PNG")
-    parser.add_argument("--heights", dest="heights_path", default=str(defaults["heights_path"]), metavar="NPY")
-    parser.add_argument("--spawns", dest="spawns_path", default=str(defaults["spawns_path"]), metavar="CSV")
+    add_unity_file_arguments(parser)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
                         help="worker processes for a trial's missions (0: in this process)")
-    parser.add_argument("--ray", metavar="ADDRESS", help="run the missions on a Ray cluster (see rover bench)")
+    parser.add_argument("--ray", metavar="ADDRESS", help="run each trial's missions as Ray tasks (as rover bench --ray)")
     parser.add_argument("--storage", metavar="URL",
                         help="Optuna storage (default sqlite:///OUT/study.db); an RDB URL such as "
                              "postgresql://user:pass@host/db lets many machines share the study")
@@ -285,9 +289,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--workers must not be negative, got {args.workers}")
     space = load_space(args.space)
     base = load_config(args.config)
-    paths = {"map_path": args.map_path, "heights_path": args.heights_path, "spawns_path": args.spawns_path}
     study = tune(space, base, args.out, args.trials, args.unity_seeds, args.worlds, args.max_time, args.workers,
-                 args.storage, args.study, paths if args.unity_seeds else None, args.seed, args.ray)
+                 args.storage, args.study, unity_file_paths(args), args.seed, args.ray)
     try:
         best = study.best_trial
     except ValueError:
