@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=1, help="1-worker / 2-worker pairs")
     args = parser.parse_args(argv)
     specs = build_matrix([("shipped", load_config())], 0, args.worlds, args.max_time)
-    sys.stdout.write("| round | workers | wall s | missions / wall-hour | mission CPU-s | worker peak MB | "
+    sys.stdout.write("| round | workers | wall s | missions / wall-hour | CPU-s, all missions | worker peak MB | "
                      "load avg before / after |\n|---|---|---|---|---|---|---|\n")
     ratios = []
     for round_number in range(1, args.rounds + 1):
