@@ -13,6 +13,8 @@ from rover import cli
 from rover.config import ConfigError, load_config
 from rover.sim import bench
 from rover.sim.bench import MEASURED_FIELDS, build_matrix, interval95, load_results, run_bench
+from rover.sim.dynamics import BodyState, Control
+from rover.sim.mission import MissionTracker
 
 MAX_TIME = 8.0  # [s] simulated: short missions, the matrix is about the plumbing
 
@@ -131,3 +133,11 @@ def test_ray_tasks_give_the_process_pool_results(matrix, two_worker_run, tmp_pat
         ray.shutdown()
     assert comparable(reports) == comparable(two_worker_run[1])
     assert {r["config_hash"] for r in reports} == {s.config_hash for s in matrix}
+
+
+def test_the_tracker_notes_when_the_last_sample_was_collected():
+    tracker = MissionTracker(start=(0.0, 0.0))
+    for t, collected in ((1.0, 5), (2.0, 6), (3.0, 6)):
+        tracker.update({"time": t, "body": BodyState(x=0.0, z=0.0, yaw=0.0), "requested": Control(),
+                        "samples_collected": collected, "samples_total": 6})
+    assert tracker.all_collected_s == 2.0

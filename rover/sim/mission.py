@@ -101,12 +101,17 @@ class MissionTracker:
     max_stuck_s: float = 0.0
     stuck_events: int = 0
     counted_this_span: bool = False
+    all_collected_s: float | None = None  # [s] simulated time the last sample was collected
 
     def update(self, info: dict) -> None:
         """A stuck span: the rover asks to move (throttle either way, or a turn in place) and
         neither gets STUCK_PROGRESS away nor turns STUCK_TURN. Holding still (no input, or
-        braking without throttle: a pickup, the end) ends a span."""
+        braking without throttle: a pickup, the end) ends a span. Also notes the first frame
+        with every sample collected."""
         body, requested, now = info["body"], info["requested"], info["time"]
+        if self.all_collected_s is None and info.get("samples_total") is not None \
+                and info["samples_collected"] == info["samples_total"]:
+            self.all_collected_s = round(now, 4)
         turn_in_place = requested.steer != 0.0 and not requested.motor_input
         if requested.throttle == 0.0 and not turn_in_place:
             self.stuck_anchor = self.stuck_since = None
@@ -283,8 +288,7 @@ def run_mission(options: MissionOptions) -> dict:
     video = _Video(out / "run.mp4", fps=1.0 / VIDEO_EVERY_S) if options.video else None
     drive = InProcessDrive(config) if options.in_process else DriveProcess(config_path, out / "drive.log")
     bar = tqdm(total=int(options.max_time), unit="sim s", disable=not options.progress, leave=False)
-    progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False,
-                "all_collected_s": None}
+    progress = {"next_map": 0.0, "next_video": 0.0, "map": None, "frozen": False, "done": False}
     wall_start = time.monotonic()
 
     def on_frame(payload: dict | None, frame_info: dict) -> bool:
@@ -306,8 +310,6 @@ def run_mission(options: MissionOptions) -> dict:
                 and math.dist((body.x, body.z), world.start) <= HOME_RADIUS and body.horizontal_speed < 0.01)
         progress["frozen"] = progress["frozen"] or sim.pickup is not None and sim.pickup.objective is None
         progress["done"] = home
-        if progress["all_collected_s"] is None and frame_info["samples_collected"] == frame_info["samples_total"]:
-            progress["all_collected_s"] = round(now, 4)
         return home or now >= options.max_time or progress["frozen"]
 
     try:
@@ -345,7 +347,7 @@ def run_mission(options: MissionOptions) -> dict:
         "samples_total": sim.samples_total,
         "samples_located": status.get("samples_located"),
         "samples_collected": info["samples_collected"],
-        "all_collected_s": progress["all_collected_s"],
+        "all_collected_s": tracker.all_collected_s,
         "returned_home": bool(distance <= HOME_RADIUS and body.horizontal_speed < 0.01),
         "final_distance_to_start_m": round(distance, 3),
         "stuck_events": tracker.stuck_events,
