@@ -42,16 +42,19 @@ def main(argv: list[str] | None = None) -> int:
     specs = build_matrix([("shipped", load_config())], 0, args.worlds, args.max_time)
     sys.stdout.write("| round | workers | wall s | missions / wall-hour | CPU-s, all missions | worker peak MB | "
                      "load avg before / after |\n|---|---|---|---|---|---|---|\n")
-    ratios = []
+    ratios, efficiencies = [], []
     for round_number in range(1, args.rounds + 1):
         one, two = timed_run(specs, 1), timed_run(specs, 2)
         for run in (one, two):
             sys.stdout.write(f"| {round_number} | {run['workers']} | {run['wall']:.1f} | {run['per_hour']:.0f} | "
                              f"{run['cpu']:.1f} | {run['rss']:.0f} | {run['load'][0]:.2f} / {run['load'][1]:.2f} |\n")
         ratios.append(two["per_hour"] / one["per_hour"])
+        efficiencies.append(one["cpu"] / two["cpu"])
         sys.stdout.flush()
     sys.stdout.write(f"\n2 workers / 1 worker, missions per wall-hour: {', '.join(f'{r:.2f}' for r in ratios)} "
-                     f"({len(specs)} missions of {args.max_time:.0f} s simulated)\n")
+                     f"({len(specs)} missions of {args.max_time:.0f} s simulated)\n"
+                     f"CPU-s of the missions, 1 worker / 2 workers: {', '.join(f'{e:.2f}' for e in efficiencies)} "
+                     "(below 1: the two workers slow each other; on 2 free cores the wall ratio is at most twice it)\n")
     return 0
 
 
