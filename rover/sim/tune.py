@@ -26,6 +26,7 @@ import logging
 import os
 import statistics
 import sys
+import time
 import tomllib
 import typing
 import warnings
@@ -163,10 +164,18 @@ def storage_for(url: str | None, out: Path):
     """An Optuna storage with heartbeats, so a trial whose process died is run again by the next tune."""
     import optuna
 
+    from sqlalchemy.exc import OperationalError
+
     url = url or f"sqlite:///{(out / 'study.db').resolve()}"
-    return optuna.storages.RDBStorage(
-        url, heartbeat_interval=30, grace_period=90,
-        heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=2))
+    for attempt in range(5):  # machines starting at once on a new database race to create its tables
+        try:
+            return optuna.storages.RDBStorage(
+                url, heartbeat_interval=30, grace_period=90,
+                heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=2))
+        except OperationalError:
+            if attempt == 4:
+                raise
+            time.sleep(1.0 + attempt)
 
 
 def trial_table(trial) -> str:
