@@ -107,12 +107,17 @@ class MissionTracker:
     max_stuck_s: float = 0.0
     stuck_events: int = 0
     counted_this_span: bool = False
+    all_collected_s: float | None = None  # [s] simulated time the last sample was collected
 
     def update(self, info: dict) -> None:
         """A stuck span: the rover asks to move (throttle either way, or a turn in place) and
         neither gets STUCK_PROGRESS away nor turns STUCK_TURN. Holding still (no input, or
-        braking without throttle: a pickup, the end) ends a span."""
+        braking without throttle: a pickup, the end) ends a span. Also notes the first frame
+        with every sample collected."""
         body, requested, now = info["body"], info["requested"], info["time"]
+        if self.all_collected_s is None and info.get("samples_total") is not None \
+                and info["samples_collected"] == info["samples_total"]:
+            self.all_collected_s = round(now, 4)
         turn_in_place = requested.steer != 0.0 and not requested.motor_input
         if requested.throttle == 0.0 and not turn_in_place:
             self.stuck_anchor = self.stuck_since = None
@@ -414,6 +419,7 @@ def run_mission(options: MissionOptions) -> dict:
         "samples_total": sim.samples_total,
         "samples_located": status.get("samples_located"),
         "samples_collected": info["samples_collected"],
+        "all_collected_s": tracker.all_collected_s,
         "returned_home": bool(distance <= HOME_RADIUS and body.horizontal_speed < 0.01),
         "final_distance_to_start_m": round(distance, 3),
         "stuck_events": tracker.stuck_events,
