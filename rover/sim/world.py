@@ -32,6 +32,8 @@ TOUCHING = 0.3  # [m] a gap this narrow beside a boulder is a crevice (the rover
 UNITY_WALL_ROCKS = ((92.88, 73.17), (110.0, 87.29), (84.8, 74.29), (107.15, 80.02), (81.09, 71.52),
                     (106.78, 102.93), (114.88, 92.9), (97.14, 70.11), (152.01, 106.19), (13.86, 93.52))
 
+ALBEDO_BAND_ROWS = 200  # rows of the fine grid coloured at a time by _bake_albedo
+
 
 @dataclass(frozen=True)
 class WorldParams:
@@ -203,16 +205,19 @@ def _smooth_noise(rng: np.random.Generator, n: int, scale_cells: float) -> np.nd
 
 def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.ndarray,
                  params: WorldParams, rng: np.random.Generator) -> np.ndarray:
-    """Surface colour with lighting baked in: shaded walls, sandy floor with shadows at wall feet."""
+    """Surface colour with lighting baked in: shaded walls, sandy floor with shadows at wall feet.
+
+    The per-cell light terms are whole-grid 2-D arrays; the colours are mixed in bands of rows, so
+    no whole-grid 3-channel float temporary is ever held (it cost a worker ~420 MB at build time).
+    """
     res = params.resolution
     n = heights.shape[0]
     relief = cv2.GaussianBlur(heights.astype(np.float32), (0, 0), 0.5 / res)
     gz, gx = np.gradient(relief, res)
-    normal = np.dstack([-gx, -gz, np.ones_like(gx)])
-    normal /= np.linalg.norm(normal, axis=2, keepdims=True)
     light = np.asarray(params.light_direction, np.float32)
     light /= np.linalg.norm(light)
-    lambert = np.clip(normal @ light, 0.0, 1.0)
+    lambert = np.clip((light[2] - gx * light[0] - gz * light[1]) / np.sqrt(gx * gx + gz * gz + 1.0), 0.0, 1.0)
+    del relief, gz, gx
     large = _smooth_noise(rng, n, 60.0 / res)
     fine = _smooth_noise(rng, n, 0.6 / res)
     speckle = _smooth_noise(rng, n, 0.25 / res)
@@ -220,12 +225,18 @@ def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.n
     floor_light = (1.0 + large_amp * large + fine_amp * fine + speckle_amp * speckle
                    - params.floor_shadow_depth * np.exp(-(floor_distance / params.floor_shadow_range) ** 2))
     wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large)
-    wall_mix = np.clip(heights.astype(np.float32) / params.wall_foot_height, 0.0, 1.0)[..., None]
-    floor = np.asarray(params.floor_colour, np.float32) * floor_light[..., None]
-    wall = np.where(boulders[..., None], np.asarray(BOULDER_COLOUR, np.float32),
-                    np.asarray(WALL_COLOUR, np.float32)) * wall_light[..., None]
-    colour = floor * (1.0 - wall_mix) + wall * wall_mix
-    return np.clip(colour, 0, 255).astype(np.uint8)
+    del lambert, large, fine, speckle
+    wall_mix = np.clip(heights.astype(np.float32) / params.wall_foot_height, 0.0, 1.0)
+    floor_colour = np.asarray(params.floor_colour, np.float32)
+    wall_colour, boulder_colour = np.asarray(WALL_COLOUR, np.float32), np.asarray(BOULDER_COLOUR, np.float32)
+    albedo = np.empty((n, n, 3), np.uint8)
+    for top in range(0, n, ALBEDO_BAND_ROWS):
+        band = np.s_[top:top + ALBEDO_BAND_ROWS]
+        mix = wall_mix[band][..., None]
+        floor = floor_colour * floor_light[band][..., None]
+        wall = np.where(boulders[band][..., None], boulder_colour, wall_colour) * wall_light[band][..., None]
+        albedo[band] = np.clip(floor * (1.0 - mix) + wall * mix, 0, 255)
+    return albedo
 
 
 def assemble_world(name: str, heights: np.ndarray, boulders: np.ndarray, ground_truth: np.ndarray,
