@@ -37,11 +37,15 @@ class WorldParams:
     # test_dataset, 100 frames each, every floor pixel seen in plain view within 3 m ahead, binned by the
     # distance of its ground point from the nearest wall; `python benchmarks/sim_vs_real.py` re-measures):
     floor_colour: tuple[int, int, int] = (238, 217, 202)  # RGB, median real floor >= 2.5 m from walls
-    # The floor darkens towards a wall's foot as D * exp(-(d / R)^2) at d m from it: real red / open-floor red
-    # is 0.49 / 0.76 / 0.91 / 0.975 at 0.45 / 0.95 / 1.5 / 1.9 m (an exponential tail, the old model's
-    # 0.45 * exp(-d / 1.2), left the floor 1.5-2.5 m from walls 6-9 % too dark: 86-95 % navigable, real 99 %).
-    floor_shadow_depth: float = 0.6  # D (0..1)
-    floor_shadow_range: float = 1.07  # [m] R
+    # The floor darkens towards a wall's foot as D * exp(-(d / R)^2) at d m from it. Real blue (the channel
+    # that decides the 160 threshold) over open-floor blue is 0.38 / 0.51 / 0.65 / 0.74 / 0.86 / 0.90 / 0.97
+    # at 0.35 / 0.55 / 0.75 / 0.95 / 1.3 / 1.5 / 1.9 m, but walls differ: some are lit to their foot, others
+    # shadowed. D and R are the grid-search best of the pooled navigable IoU over every recording together
+    # (mean per-frame IoU 0.767 on 60 frames each; the median-colour fit D 0.6, R 1.07 gave 0.737, R 0.9 0.756,
+    # R 0.6-0.7 0.773-0.775 but with 1.4-2.3 points less pixel agreement). The old 0.45 * exp(-d / 1.2) left
+    # the floor 1.5-2.5 m from walls 6-9 % too dark (86-95 % of open floor navigable, real 98-99 %).
+    floor_shadow_depth: float = 0.7  # D (0..1)
+    floor_shadow_range: float = 0.8  # [m] R
     # Texture: relative brightness noise at three feature sizes (60 m, 0.6 m, 0.25 m). Real open floor spans
     # 0.82-1.25 of its median (min channel p5-p95) and falls below the 160 threshold on 0.2-0.5 % of its
     # pixels; the old 0.1 of 60 m patches put 8-9 % of some recordings' open floor below it.
