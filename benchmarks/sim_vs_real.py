@@ -60,8 +60,8 @@ def dynamics_figures_or_none(recording: Path) -> dict | None:
 def camera_row(name: str, frames: int | str, camera: dict) -> str:
     dx, dy = camera["best_shift_px"]
     return (f"| {name} | {frames} | {camera['frames_compared']} | {camera['nav_iou_median']:.3f} | "
-            f"{camera['nav_iou_p10']:.3f} | {camera['agreement_pct']:.1f} | {camera['open_floor_nav_share_real']:.1f} | "
-            f"{camera['open_floor_nav_share_sim']:.1f} | {dx:+d}, {dy:+d} |")
+            f"{camera['nav_iou_p10']:.3f} | {camera['agreement_pct']:.1f} | "
+            f"{camera['open_floor_nav_share_real']:.1f} | {camera['open_floor_nav_share_sim']:.1f} | {dx:+d}, {dy:+d} |")
 
 
 def dynamics_lines(name: str, dynamics: dict) -> list[str]:

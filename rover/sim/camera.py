@@ -150,8 +150,9 @@ class Renderer:
         self.level_intrinsics = np.array([[m.focal, 0, self.level_cx], [0, m.focal, self.level_cy], [0, 0, 1]])
         self.depths_or_sky = np.append(self.depths, np.float32(np.inf))
         shade = 1.0 - m.depth_darkening * (1.0 - np.exp(-self.depths / m.depth_darkening_range))
-        self.depth_shade = np.ascontiguousarray(np.broadcast_to(shade.astype(np.float32)[:, None, None],
-                                                                (count, width, 4)))
+        # In 1/256 steps: a uint16 x uint16 multiply into uint8 is the cheapest pass OpenCV has for it.
+        shade = np.rint(256 * shade).astype(np.uint16)
+        self.depth_shade = np.ascontiguousarray(np.broadcast_to(shade[:, None, None], (count, width, 4)))
         self._grounds: dict[tuple[float, float], float] = {}
 
     def _texture_levels(self, world: World) -> list[MipLevel]:
@@ -243,7 +244,7 @@ class Renderer:
         reached = cv2.integral(per_row.reshape(rows_out, cols_out).astype(np.uint8))
         visible = cv2.subtract(reached[1:, 1:], reached[1:, :-1])  # samples reaching the pixel's row or above
         index = np.subtract(count, visible, dtype=np.float32)  # count, past the table's end, where none does: sky
-        shaded = cv2.multiply(fetched, self.depth_shade[first:, c0:c1], dtype=cv2.CV_8U)  # darkening with depth
+        shaded = cv2.multiply(fetched, self.depth_shade[first:, c0:c1], scale=1 / 256, dtype=cv2.CV_8U)  # with depth
         image = cv2.remap(shaded, self.column_map[:rows_out, :cols_out], index, cv2.INTER_NEAREST)
         cv2.copyTo(self.sky[r0:r1, c0:c1], (visible == 0).view(np.uint8), image)
         return image, index, self.depths_or_sky[first:]
