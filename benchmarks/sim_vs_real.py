@@ -59,9 +59,12 @@ def dynamics_figures_or_none(recording: Path) -> dict | None:
 
 def camera_row(name: str, frames: int | str, camera: dict) -> str:
     dx, dy = camera["best_shift_px"]
+    away = camera["nav_iou_median_away_from_walls"]
+    away = "-" if away is None else f"{away:.3f}"
     return (f"| {name} | {frames} | {camera['frames_compared']} | {camera['nav_iou_median']:.3f} | "
             f"{camera['nav_iou_p10']:.3f} | {camera['agreement_pct']:.1f} | "
-            f"{camera['open_floor_nav_share_real']:.1f} | {camera['open_floor_nav_share_sim']:.1f} | {dx:+d}, {dy:+d} |")
+            f"{camera['open_floor_nav_share_real']:.1f} | {camera['open_floor_nav_share_sim']:.1f} | "
+            f"{dx:+d}, {dy:+d} | {camera['near_wall_frames_pct']:.0f} | {away} |")
 
 
 def dynamics_lines(name: str, dynamics: dict) -> list[str]:
@@ -109,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         results[path.name] = entry
     print("camera: our render at each logged pose vs the recorded frame (shipped thresholds, rocks left out)\n")
     print("| recording | frames | compared | nav IoU median | nav IoU p10 | agreement % | open floor nav % real | "
-          "open floor nav % sim | best shift dx, dy px |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "open floor nav % sim | best shift dx, dy px | frames < 2 m from a wall % | nav IoU median, the others |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, entry in results.items():
         print(camera_row(name, entry["frames"], entry["camera"]))
     print(camera_row("total", sum(e["frames"] for e in results.values()), summarise(all_scores, all_sums)))

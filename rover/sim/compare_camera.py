@@ -35,6 +35,7 @@ OPEN_FLOOR_RANGE = 16.0  # [m] farthest ground counted as open floor (the contro
 ROCK_MARGIN = 2  # [px] rock masks are grown by this much: a sample's JPEG fringe is neither floor nor wall
 MAX_SHIFT = 3  # [px] best_shift_px searches shifts up to this in each direction
 MIN_FRAMES = 300  # issue 10: an even subsample of at least this many frames
+NEAR_WALL = 2.0  # [m] frames with the rover origin closer than this to a wall are reported apart too
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class FrameScore:
     open_real: int  # open-floor pixels navigable in the real frame
     open_sim: int  # ... in the rendered one
     open_total: int  # open-floor pixels left in
+    rover_clearance: float = math.inf  # [m] the rover origin's distance from the nearest wall
 
 
 def even_subsample(count: int, wanted: int) -> np.ndarray:
@@ -174,6 +176,7 @@ def best_shift(sums: np.ndarray) -> list[int]:
 def summarise(scores: list[FrameScore], shift_sums: np.ndarray) -> dict:
     """The issue's camera figures over some frames' scores (one recording's, or all of them pooled)."""
     iou = np.array([s.nav_iou for s in scores])
+    clear = np.array([s.rover_clearance for s in scores])
     open_total = sum(s.open_total for s in scores)
     return {
         "frames_compared": len(scores),
@@ -183,6 +186,10 @@ def summarise(scores: list[FrameScore], shift_sums: np.ndarray) -> dict:
         "open_floor_nav_share_real": round(100.0 * sum(s.open_real for s in scores) / max(open_total, 1), 2),
         "open_floor_nav_share_sim": round(100.0 * sum(s.open_sim for s in scores) / max(open_total, 1), 2),
         "best_shift_px": best_shift(shift_sums),
+        # Not in issue 10's schema: where the misses come from (README, "How close the simulator is to Unity").
+        "near_wall_frames_pct": round(100.0 * float(np.mean(clear < NEAR_WALL)), 1),
+        "nav_iou_median_away_from_walls": round(float(np.median(iou[clear >= NEAR_WALL])), 4) if any(
+            clear >= NEAR_WALL) else None,
     }
 
 
@@ -210,7 +217,8 @@ class CameraComparison:
         scores, sums = [], np.zeros((2 * MAX_SHIFT + 1,) * 2 + (2,), np.int64)
         for frame in frames:
             score, real_nav, sim_nav, keep = score_pair(self.pair(frame), self.perception)
-            scores.append(score)
+            row, col = self.world.cell(frame.x, frame.y)
+            scores.append(replace(score, rover_clearance=float(self.open_floor.clearance[row, col])))
             sums += shift_iou_sums(real_nav, sim_nav, keep)
         return scores, sums
 
