@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import reprlib
 import tomllib
 import types
 import typing
@@ -27,6 +28,23 @@ def _check_range(key: str, low: tuple, high: tuple) -> None:
         raise ConfigError(f"{key}_low/{key}_high: channel values must be within 0..255")
 
 
+# Upper bounds on what a configuration may make the server hold in memory.
+MAX_MESSAGE_BYTES = 32 << 20  # [bytes] a telemetry message is about 30 kB
+MAX_CONNECTIONS = 10_000
+MAX_WORLD_SIZE = 2_000  # [cells] 1 m each; the Unity world is 200 m across (a 2000 x 2000 map is ~100 MB)
+MAX_SEQUENCE_LENGTH = 1_000  # entries of any list-valued key
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother, _REPR.maxlong = 3, 60, 60, 40
+
+
+def _short(value, quoted: bool = True) -> str:
+    """A value for an error message: bounded in length and depth whatever the file holds."""
+    text = _REPR.repr(value)
+    return text if quoted or not isinstance(value, str) else text[1:-1]
+
+
 def _require(condition: bool, message: str) -> None:
     if not condition:
         raise ConfigError(message)
@@ -39,12 +57,20 @@ class ServerConfig:
     status_interval: float = 1.0  # [s] wall time between status lines
     warning_interval: float = 5.0  # [s] rate limit of bad-telemetry warnings
     max_message_bytes: int = 8_000_000  # [bytes] largest websocket message accepted; larger closes the line
+    max_connections: int = 1000  # open connections; at the cap the least active one is closed (telemetry last)
+    handshake_timeout: float = 10.0  # [s] a connection sends a complete request within this, or is closed
+    send_queue_limit: int = 32  # [packets] unread replies queued for one client before it is disconnected
 
     def __post_init__(self):
         _require(0 <= self.port < 65536, f"server.port: {self.port} is not a TCP port (0 = any free port)")
-        _require(self.max_message_bytes >= 100_000, "server.max_message_bytes must be at least 100000")
-        _require(self.status_interval > 0, "server.status_interval must be positive")
-        _require(self.warning_interval >= 0, "server.warning_interval must not be negative")
+        _require(100_000 <= self.max_message_bytes <= MAX_MESSAGE_BYTES,
+                 f"server.max_message_bytes must be within 100000..{MAX_MESSAGE_BYTES}, got {self.max_message_bytes}")
+        _require(0 < self.status_interval <= 3600, "server.status_interval must be within (0, 3600] s")
+        _require(0 <= self.warning_interval <= 3600, "server.warning_interval must be within [0, 3600] s")
+        _require(8 <= self.max_connections <= MAX_CONNECTIONS,
+                 f"server.max_connections must be within 8..{MAX_CONNECTIONS}, got {self.max_connections}")
+        _require(0.5 <= self.handshake_timeout <= 3600, "server.handshake_timeout must be within [0.5, 3600] s")
+        _require(4 <= self.send_queue_limit <= 10_000, "server.send_queue_limit must be within 4..10000")
 
 
 @dataclass(frozen=True)
@@ -113,7 +139,8 @@ class MappingConfig:
     vote_range: float = 3.0
 
     def __post_init__(self):
-        _require(self.world_size > 0, "mapping.world_size must be positive")
+        _require(0 < self.world_size <= MAX_WORLD_SIZE,
+                 f"mapping.world_size must be within 1..{MAX_WORLD_SIZE}, got {self.world_size}")
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
         _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
         _require(0 < self.obstacle_weight <= 1,
@@ -258,22 +285,24 @@ def _coerce(value, hint, key: str):
     origin = typing.get_origin(hint)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number, got {value!r}")
+            raise ConfigError(f"{key}: expected a number, got {_short(value)}")
         if not math.isfinite(value):
-            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+            raise ConfigError(f"{key}: expected a finite number, got {_short(value)}")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+            raise ConfigError(f"{key}: expected an integer, got {_short(value)}")
         return value
     if hint is bool or hint is str:
         if not isinstance(value, hint):
-            raise ConfigError(f"{key}: expected a {hint.__name__}, got {value!r}")
+            raise ConfigError(f"{key}: expected a {hint.__name__}, got {_short(value)}")
         return value
     if origin is tuple:
         args = typing.get_args(hint)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
+            raise ConfigError(f"{key}: expected a list, got {_short(value)}")
+        if len(value) > MAX_SEQUENCE_LENGTH:
+            raise ConfigError(f"{key}: {len(value)} entries, at most {MAX_SEQUENCE_LENGTH} allowed")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
@@ -290,7 +319,7 @@ def _build_section(cls, table: dict, section: str):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(table) - names)
     if unknown:
-        raise ConfigError(f"unknown key {section}.{unknown[0]} (known: {', '.join(sorted(names))})")
+        raise ConfigError(f"unknown key {section}.{_short(unknown[0], quoted=False)} (known: {', '.join(sorted(names))})")
     values = {name: _coerce(value, hints[name], f"{section}.{name}") for name, value in table.items()}
     try:
         return dataclasses.replace(cls(), **values)
@@ -305,11 +334,11 @@ def config_from_dict(data: dict) -> Config:
     sections = {f.name: f for f in dataclasses.fields(Config)}
     unknown = sorted(set(data) - set(sections))
     if unknown:
-        raise ConfigError(f"unknown section [{unknown[0]}] (known: {', '.join(sections)})")
+        raise ConfigError(f"unknown section [{_short(unknown[0], quoted=False)}] (known: {', '.join(sections)})")
     built = {}
     for name, table in data.items():
         if not isinstance(table, dict):
-            raise ConfigError(f"{name}: expected a table [{name}], got {table!r}")
+            raise ConfigError(f"{name}: expected a table [{name}], got {_short(table)}")
         built[name] = _build_section(typing.get_type_hints(Config)[name], table, name)
     return dataclasses.replace(Config(), **built)
 
@@ -327,6 +356,10 @@ def load_config(path: str | Path | None = None) -> Config:
         raise ConfigError(f"{path}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML here: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ConfigError(f"{path}: not valid TOML here: {str(exc)[:200]}") from None
     try:
         return config_from_dict(data)
     except ConfigError as exc:

@@ -38,8 +38,11 @@ from flask import Flask, Response, jsonify  # noqa: E402
 from rover.config import ConfigError, load_config  # noqa: E402
 from rover.controller import Controller  # noqa: E402
 from rover.recording import RecordingError, RecordingWriter  # noqa: E402
+from rover.server_guard import (  # noqa: E402
+    FILE_MARGIN, ConnectionGuard, RequestGuard, allowed_hosts, raise_open_file_limit,
+)
 from rover.sio_compat import (  # noqa: E402
-    LegacyServer, OrjsonCodec, use_fast_websocket_reads, use_fast_websocket_unmasking,
+    BadPacketLog, LegacyServer, OrjsonCodec, use_fast_websocket_reads, use_fast_websocket_unmasking,
 )
 
 log = logging.getLogger(__name__)
@@ -69,14 +72,20 @@ def run(args: argparse.Namespace) -> int:
         except RecordingError as exc:
             log.error("--record: %s", exc)
             return 2
-    try:
-        listener = eventlet.listen((host, port), reuse_port=False)  # a second server must fail, not share
+    max_connections = config.server.max_connections
+    files = raise_open_file_limit(2 * max_connections + FILE_MARGIN)
+    if files < max_connections + FILE_MARGIN:
+        max_connections = max(8, files - FILE_MARGIN)
+        log.warning("open-file limit %d: serving at most %d connections (server.max_connections %d)",
+                    files, max_connections, config.server.max_connections)
+    try:  # a second server must fail, not share; the backlog absorbs a burst of connections
+        listener = eventlet.listen((host, port), reuse_port=False, backlog=1024)
     except OSError as exc:
         log.error("cannot listen on %s:%d: %s", host, port, exc)
         if recorder is not None:
             recorder.close()
         return 1
-    server = DriveServer(Controller(config, ground_truth), recorder)
+    server = DriveServer(Controller(config, ground_truth), recorder, host=args.host, max_connections=max_connections)
     bound_host, bound_port = listener.getsockname()[:2]
     log.info("rover drive listening on http://%s:%d (Socket.IO for the simulator, /map, /status)",
              bound_host, bound_port)
@@ -131,28 +140,46 @@ class StopRequest:
 
 
 class DriveServer:
-    """The Socket.IO + HTTP application around one :class:`Controller` (and optional recorder)."""
+    """The Socket.IO + HTTP application around one :class:`Controller` (and optional recorder).
 
-    def __init__(self, controller: Controller, recorder: RecordingWriter | None = None):
+    Every request, websocket or HTTP, passes :class:`RequestGuard` (Host/Origin checks) and every
+    connection :class:`ConnectionGuard` (cap, handshake timeout); see rover/server_guard.py.
+    ``host`` is ``--host`` when given (its name is then accepted in Host headers too).
+    """
+
+    def __init__(self, controller: Controller, recorder: RecordingWriter | None = None, host: str | None = None,
+                 max_connections: int | None = None):
         self.controller = controller
         self.recorder = recorder
+        self.host = host
+        settings = controller.config.server
         use_fast_websocket_unmasking()
         use_fast_websocket_reads()
+        self.bad_packets = BadPacketLog(logging.getLogger("rover.drive_rover.packets"), settings.warning_interval)
+        library_log = logging.getLogger("rover.drive_rover.socketio")
+        library_log.setLevel(logging.WARNING)
+        library_log.addFilter(self.bad_packets)
         self.sio = LegacyServer(
             async_mode="eventlet", async_handlers=False, json=OrjsonCodec,
-            max_http_buffer_size=controller.config.server.max_message_bytes)
+            max_http_buffer_size=settings.max_message_bytes, logger=library_log, engineio_logger=library_log,
+            bad_packets=self.bad_packets, answered_events=("telemetry",), send_queue_limit=settings.send_queue_limit)
         self.sio.on("telemetry", self._on_telemetry)
         self.app = Flask(__name__)
         self.app.add_url_rule("/map", "map", self._map_png)
         self.app.add_url_rule("/status", "status", self._status_json)
-        self.wsgi = socketio.WSGIApp(self.sio, self.app)
+        self.connections = ConnectionGuard(max_connections or settings.max_connections, settings.handshake_timeout,
+                                           self.bad_packets)
+        self.wsgi = RequestGuard(socketio.WSGIApp(self.sio, self.app), (), self.bad_packets, self.connections)
 
     def serve(self, listener, stopped: Callable[[], bool], poll: float = 0.1) -> None:
         """Serve on an eventlet listening socket until ``stopped()`` is true (checked every ``poll`` s).
 
         Open connections are abandoned rather than awaited: a connected simulator never hangs up.
         """
-        worker = eventlet.spawn(eventlet.wsgi.server, listener, self.wsgi, log=_WsgiLog())
+        self.wsgi.allow(allowed_hosts(listener.getsockname()[1], self.host))
+        worker = eventlet.spawn(eventlet.wsgi.server, listener, self.wsgi, log=_WsgiLog(), debug=False,
+                                custom_pool=self.connections,
+                                socket_timeout=self.controller.config.server.handshake_timeout)
         while not stopped() and not worker.dead:
             eventlet.sleep(poll)
         if worker.dead:
@@ -164,6 +191,7 @@ class DriveServer:
         payload = args[0] if len(args) == 1 else ({} if not args else list(args))
         event, reply = self.controller.handle(payload)
         self.sio.emit(event, reply, to=sid)
+        self.connections.note_telemetry(self.sio.get_environ(sid))
         if self.recorder is not None and self.controller.answered_telemetry is not None:
             self._record(self.controller.answered_telemetry, payload)
         line = self.controller.poll_status_line()
@@ -187,7 +215,8 @@ class DriveServer:
         return Response(png.tobytes(), mimetype="image/png")
 
     def _status_json(self) -> Response:
-        return jsonify(self.controller.status())
+        return jsonify({**self.controller.status(), "bad_packets": dict(self.bad_packets.counts),
+                        "connections": self.connections.stats()})
 
 
 class _WsgiLog:

@@ -43,7 +43,12 @@ Python-level steps for one telemetry in 1016-byte fragments).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import json
+import logging
+import re
+import socket
+import time
+from collections.abc import Callable, Iterator
 
 import engineio
 import numpy as np
@@ -53,20 +58,133 @@ from engineio import packet as eio_packet
 from engineio.socket import Socket
 
 _STRIPPED_HANDSHAKE_HEADERS = ("HTTP_SEC_WEBSOCKET_PROTOCOL", "HTTP_SEC_WEBSOCKET_EXTENSIONS")
+_ENGINE_PACKET_TYPES = "0123456"  # OPEN CLOSE PING PONG MESSAGE UPGRADE NOOP
+DEFAULT_SEND_QUEUE_LIMIT = 32  # [packets] waiting for a client that does not read before it is dropped
+
+
+class BadPacketLog:
+    """Counts bad input by kind and logs at most one line per kind every ``interval`` seconds.
+
+    A hostile or broken client can send thousands of bad packets a second; each kind is worth one
+    line (with its running count), never a traceback per packet. ``counts`` feeds ``/status``.
+    Also usable as a :class:`logging.Filter` on python-socketio's and python-engineio's loggers,
+    so that whatever they still complain about is rate-limited the same way (without tracebacks).
+    """
+
+    def __init__(self, logger: logging.Logger, interval: float = 5.0, clock: Callable[[], float] = time.monotonic):
+        self.logger = logger
+        self.interval = interval
+        self.clock = clock
+        self.counts: dict[str, int] = {}
+        self._last_logged: dict[str, float] = {}
+
+    def report(self, kind: str, detail: str = "") -> None:
+        count = self.counts[kind] = self.counts.get(kind, 0) + 1
+        if self._due(kind):
+            self.logger.warning("bad packet: %s (%d so far)%s", kind, count, f": {detail[:120]}" if detail else "")
+
+    def _due(self, kind: str) -> bool:
+        now = self.clock()
+        if now - self._last_logged.get(kind, -float("inf")) < self.interval:
+            return False
+        self._last_logged[kind] = now
+        return True
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """Let a library's log record through once per interval per message template, minus its traceback."""
+        if record.levelno < logging.WARNING:
+            return True
+        kind = f"{record.name}: {record.msg}"[:80]
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        if not self._due(kind):
+            return False
+        if record.exc_info and record.exc_info[1] is not None:
+            record.msg = f"{record.msg} ({type(record.exc_info[1]).__name__}: {str(record.exc_info[1])[:120]})"
+        record.exc_info = record.exc_text = None
+        record.msg = f"{record.msg} ({self.counts[kind]} so far)"
+        return True
+
+
+def engine_packet_problem(message: str | bytes) -> str | None:
+    """Why a websocket message is not an engine.io v4 text packet the legacy protocol uses, or None.
+
+    python-engineio raises (and eventlet then writes an HTTP 500 into the websocket) on an empty
+    message or a non-digit type; binary messages only carry Socket.IO binary attachments, which the
+    simulator never sends and which python-socketio would take the next telemetry for.
+    """
+    if not isinstance(message, str):
+        return "binary websocket message"
+    if not message:
+        return "empty websocket message"
+    if message[0] not in _ENGINE_PACKET_TYPES:
+        return "unknown engine.io packet type"
+    return None
+
+
+class _CheckedWebSocket:
+    """The eventlet websocket an engine.io session reads from, minus the messages it must not see."""
+
+    def __init__(self, ws, bad_packets: BadPacketLog | None):
+        self._ws = ws
+        self._bad_packets = bad_packets
+
+    def wait(self):
+        while True:
+            message = self._ws.wait()
+            problem = None if message is None else engine_packet_problem(message)
+            if problem is None:
+                return message
+            if self._bad_packets is not None:
+                self._bad_packets.report(problem, repr(message[:40]))
+
+    def __getattr__(self, name):
+        return getattr(self._ws, name)
 
 
 class PingAnsweringSocket(Socket):
-    """An engine.io socket that also answers client-initiated pings (engine.io v3 style)."""
+    """An engine.io socket that answers client-initiated pings (engine.io v3 style), skips messages
+    engine.io cannot decode, and drops a client that lets more than the server's
+    ``send_queue_limit`` packets pile up unread."""
+
+    _ws = None
 
     def receive(self, pkt):
         if pkt.packet_type == eio_packet.PING:
-            self.send(eio_packet.Packet(eio_packet.PONG, data=pkt.data))
+            echo = pkt.data if isinstance(pkt.data, str) and pkt.data.isascii() and len(pkt.data) <= 125 else None
+            self.send(eio_packet.Packet(eio_packet.PONG, data=echo))
+            return
+        if pkt.packet_type not in (eio_packet.PONG, eio_packet.MESSAGE, eio_packet.UPGRADE, eio_packet.CLOSE):
+            self._report("engine.io packet a client must not send", eio_packet.packet_names[pkt.packet_type])
             return
         super().receive(pkt)
+
+    def send(self, pkt):
+        if self.queue.qsize() >= getattr(self.server, "send_queue_limit", DEFAULT_SEND_QUEUE_LIMIT):
+            self._report("client does not read its replies", f"{self.queue.qsize()} packets queued; disconnected")
+            self.close(wait=False, abort=True)
+            if self._ws is not None:  # ends both the reader and a writer blocked on the full socket
+                try:
+                    self._ws.socket.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+            return
+        super().send(pkt)
+
+    def _websocket_handler(self, ws):
+        self._ws = ws
+        return super()._websocket_handler(_CheckedWebSocket(ws, getattr(self.server, "bad_packets", None)))
+
+    def _report(self, kind: str, detail: str) -> None:
+        bad_packets = getattr(self.server, "bad_packets", None)
+        if bad_packets is not None:
+            bad_packets.report(kind, detail)
 
 
 class LegacyEngineServer(engineio.Server):
     """engine.io server whose sessions answer client pings and never negotiate ws extensions."""
+
+    bad_packets: BadPacketLog | None = None
+    send_queue_limit: int = DEFAULT_SEND_QUEUE_LIMIT
 
     def handle_request(self, environ, start_response):
         for key in _STRIPPED_HANDSHAKE_HEADERS:
@@ -84,13 +202,60 @@ class LegacyEngineServer(engineio.Server):
 class LegacyServer(socketio.Server):
     """socketio.Server that connects the default namespace implicitly for legacy clients.
 
-    Takes the same arguments as ``socketio.Server``.
+    Takes the same arguments as ``socketio.Server``, plus:
+
+    :param bad_packets: where packets it refuses are counted and logged (rate-limited).
+    :param answered_events: event names that must be answered even when their packet's JSON is
+        unreadable (the simulator stalls on an unanswered telemetry): the handler then gets the
+        packet's text instead of the decoded object, and treats it as the bad input it is.
+    :param send_queue_limit: packets queued for one client before it counts as not reading.
+
+    Binary Socket.IO packets (``45``/``46``) and binary websocket messages are refused: the
+    legacy protocol has none, and python-socketio would otherwise wait for attachments and take
+    the next telemetry for one (or, without an attachment count, refuse everything that follows).
     """
+
+    def __init__(self, *args, bad_packets: BadPacketLog | None = None, answered_events: tuple[str, ...] = (),
+                 send_queue_limit: int = DEFAULT_SEND_QUEUE_LIMIT, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.bad_packets = bad_packets
+        self.eio.bad_packets = bad_packets
+        self.eio.send_queue_limit = send_queue_limit
+        names = "|".join(re.escape(name) for name in answered_events)
+        self._answered_event = re.compile(rf'2\d*\[\s*"({names})"') if answered_events else None
+        self._events_dispatched = 0  # so that an event whose handler failed is not answered twice
 
     def _engineio_server_class(self):
         return LegacyEngineServer
 
+    def _handle_eio_message(self, eio_sid, data):
+        if isinstance(data, (bytes, bytearray)):
+            self._report("binary websocket message", f"{len(data)} bytes")
+            return
+        if not isinstance(data, str):  # engine.io decoded a "4<JSON>" message itself: no Socket.IO type
+            self._report("undecodable Socket.IO packet", f"4{str(data)[:40]}")
+            return
+        if data[:1] in ("5", "6"):
+            self._binary_packet.pop(eio_sid, None)
+            self._report("binary Socket.IO packet (45/46)", repr(data[:40]))
+            return
+        dispatched = self._events_dispatched
+        try:
+            super()._handle_eio_message(eio_sid, data)
+        except Exception as exc:
+            answered = self._answered_event.match(data) if self._answered_event is not None else None
+            if answered is not None and self._events_dispatched == dispatched:
+                self._report("unreadable JSON in an answered event", f"{type(exc).__name__}: {str(exc)[:80]}")
+                self._handle_event(eio_sid, "/", None, [answered.group(1), data[:200]])
+            else:
+                self._report("undecodable Socket.IO packet", f"{type(exc).__name__}: {str(exc)[:80]}; {data[:40]!r}")
+
+    def _report(self, kind: str, detail: str) -> None:
+        if self.bad_packets is not None:
+            self.bad_packets.report(kind, detail)
+
     def _handle_event(self, eio_sid, namespace, id, data):
+        self._events_dispatched += 1
         namespace = namespace or "/"
         if namespace == "/" and self.manager.sid_from_eio_sid(eio_sid, namespace) is None:
             self.logger.info("implicit namespace connect for legacy client %s", eio_sid)
@@ -135,6 +300,10 @@ def read_messages(ws) -> Iterator[str | bytes]:
     handled by eventlet's own ``_handle_control_frame``; a protocol violation closes the line
     with RFC 6455's status (1002 malformed, 1007 bad UTF-8 where eventlet says 1011, 1009 frame
     too large). tests/test_sio_compat.py holds it to eventlet's reader on the same byte streams.
+
+    Unlike eventlet's reader, ``max_frame_length`` bounds the whole message, not only each
+    frame: a message fragmented past it closes with 1009 as soon as the running total passes the
+    limit, so a fragmented message costs at most the limit (plus one read) in memory.
     """
     from eventlet.websocket import ConnectionClosedError, FailedConnectionError
 
@@ -144,7 +313,7 @@ def read_messages(ws) -> Iterator[str | bytes]:
     def need(count: int) -> None:
         nonlocal buffer, pos
         while len(buffer) - pos < count:
-            chunk = ws.socket.recv(max(count, 65536))
+            chunk = ws.socket.recv(min(max(count - len(buffer) + pos, 65536), 1 << 20))
             if not chunk:
                 raise ConnectionClosedError()
             del buffer[:pos]
@@ -154,6 +323,7 @@ def read_messages(ws) -> Iterator[str | bytes]:
     parts: list[bytes] | None = None  # masked payloads of the data message being received
     keys: list[bytes] = []  # their masks, each repeated to its payload's length
     kind = 1  # its opcode: 1 text, 2 binary
+    message_bytes = 0  # its payload so far
     try:
         while True:
             need(2)
@@ -178,6 +348,10 @@ def read_messages(ws) -> Iterator[str | bytes]:
             if length > ws.max_frame_length:
                 raise FailedConnectionError(
                     1009, f"Incoming frame of {length} bytes is above length limit of {ws.max_frame_length} bytes.")
+            if not opcode & 8:
+                message_bytes = length if opcode else message_bytes + length
+                if message_bytes > ws.max_frame_length:
+                    raise FailedConnectionError(1009, f"Fragmented message above {ws.max_frame_length} bytes.")
             need(header + 4 + length)
             start = pos + header + 4
             payload, key = bytes(buffer[start:start + length]), bytes(buffer[start - 4:start])
@@ -234,10 +408,25 @@ class OrjsonCodec:
     encoded in 3 us instead of 35. orjson output is always compact, so the ``separators``
     the packet classes ask for are what it writes anyway; numbers too large for 64 bits
     parse as floats, never as the huge integers engineio's own wrapper guards against.
+
+    What orjson refuses to read but JSON text may hold (``NaN``, a lone surrogate such as
+    ``"\\ud83d"``, a number beyond a double) is read by the standard library instead, so a
+    telemetry carrying it reaches the handler and gets the safe command; nesting too deep for
+    either is a ValueError, never a RecursionError.
     """
 
     @staticmethod
     def dumps(obj, **_options) -> str:
         return orjson.dumps(obj).decode()
 
-    loads = staticmethod(orjson.loads)
+    @staticmethod
+    def loads(text):
+        try:
+            return orjson.loads(text)
+        except orjson.JSONDecodeError as exc:
+            if "depth limit" in str(exc):
+                raise
+        try:
+            return json.loads(text)
+        except RecursionError:
+            raise ValueError("JSON nested too deeply") from None
