@@ -166,7 +166,10 @@ class RecordingWriter:
 
     Refuses a non-empty directory unless ``force``; with ``force`` it overwrites
     robot_log.csv and same-named images but deletes nothing (images of an earlier
-    recording stay in IMG/, unreferenced).
+    recording stay in IMG/, unreferenced). Rows name their image ``IMG/<file>``, relative to
+    the directory, so whatever characters its path holds (';', a line break) the csv stays
+    readable and the recording can move. A directory that cannot be made or written
+    (a name too long, a NUL byte, no permission) is a RecordingError naming it.
 
     Example usage::
 
@@ -175,18 +178,21 @@ class RecordingWriter:
     """
 
     def __init__(self, directory: str | Path, force: bool = False):
-        self.directory = Path(directory).resolve()
-        if self.directory.exists():
-            if not self.directory.is_dir():
-                raise RecordingError(f"{self.directory}: exists and is not a directory")
-            if not force and any(self.directory.iterdir()):
-                raise RecordingError(f"{self.directory}: directory is not empty (use --force to write into it)")
-        self.image_dir = self.directory / IMAGE_DIR
         try:
+            self.directory = Path(directory).resolve()
+            if self.directory.exists():
+                if not self.directory.is_dir():
+                    raise RecordingError(f"{self.directory}: exists and is not a directory")
+                if not force and any(self.directory.iterdir()):
+                    raise RecordingError(f"{self.directory}: directory is not empty (use --force to write into it)")
+            self.image_dir = self.directory / IMAGE_DIR
             self.image_dir.mkdir(parents=True, exist_ok=True)
             self._csv = open(self.directory / CSV_NAME, "w", encoding="utf-8", newline="")
-        except OSError as exc:
-            raise RecordingError(f"{self.directory}: cannot write a recording: {exc}") from None
+        except (OSError, ValueError) as exc:
+            if isinstance(exc, RecordingError):
+                raise
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise RecordingError(f"{str(directory)[:200]!r}: cannot write a recording there: {reason}") from None
         self._csv.write(";".join(COLUMNS) + "\n")
         self._csv.flush()
         self._used_names: set[str] = set()
@@ -206,7 +212,7 @@ class RecordingWriter:
             jpeg = _encode_jpeg(telemetry.image)
         image_path = self.image_dir / self._unique_name(timestamp)
         image_path.write_bytes(jpeg)
-        self._csv.write(";".join([str(image_path), *numbers]) + "\n")
+        self._csv.write(";".join([f"{IMAGE_DIR}/{image_path.name}", *numbers]) + "\n")
         self._csv.flush()
         self.frames += 1
         return image_path

@@ -181,6 +181,10 @@ def run(args: argparse.Namespace) -> int:
         if video is not None:
             video.release()
     metrics = write_outputs(result, truth, out)
+    if result.frames_used == 0:
+        first = f"; row {result.skipped[0].row}: {result.skipped[0].reason}" if result.skipped else ""
+        log.error("%s: no usable frame in %d rows (%d skipped%s)", args.dataset, result.rows, len(result.skipped), first)
+        return 2
     score = "" if truth is None else f", mapped {metrics['mapped_pct']}% at fidelity {metrics['fidelity_pct']}%"
     sys.stdout.write(f"{metrics['frames_used']} of {metrics['frames']} frames used ({metrics['frames_skipped']} "
                      f"skipped){score}, {metrics['rocks_located']} rocks located; wrote {out}/\n")
