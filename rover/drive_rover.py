@@ -87,12 +87,12 @@ def run(args: argparse.Namespace) -> int:
         return 1
     server = DriveServer(Controller(config, ground_truth), recorder, host=args.host, max_connections=max_connections)
     bound_host, bound_port = listener.getsockname()[:2]
+    stop = StopRequest()
+    stop.install()  # before the line below, which tells a parent process it may now signal us
     log.info("rover drive listening on http://%s:%d (Socket.IO for the simulator, /map, /status)",
              bound_host, bound_port)
     if recorder is not None:
         log.info("recording to %s", recorder.directory)
-    stop = StopRequest()
-    stop.install()
     try:
         server.serve(listener, stop)
     finally:

@@ -16,13 +16,18 @@
 from __future__ import annotations
 
 import logging
+import os
 import resource
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-import eventlet
-from eventlet import greenio
+os.environ.setdefault("EVENTLET_NO_GREENDNS", "yes")  # as in rover.drive_rover, whichever is imported first
+with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", message=r"\s*Eventlet is deprecated", category=Warning)
+    import eventlet
+    from eventlet import greenio
 
 from rover.sio_compat import BadPacketLog
 

@@ -135,7 +135,7 @@ def test_writer_round_trip(dataset_dir, tmp_path):
     text = (target / "robot_log.csv").read_bytes().decode()
     assert text.startswith("Path;SteerAngle;Throttle;Brake;Speed;X_Position;Y_Position;Pitch;Yaw;Roll\n")
     assert "\r" not in text and text.count("\n") == 7
-    assert text.split("\n")[1].startswith(str(target.resolve() / "IMG" / "robocam_2026_12_13_23_59_59_999.jpg;"))
+    assert text.split("\n")[1].startswith("IMG/robocam_2026_12_13_23_59_59_999.jpg;")  # relative to the folder
     assert "robocam_2026_12_14_00_00_00_004.jpg" in text
 
     back = read_recording(target)
