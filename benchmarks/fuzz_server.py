@@ -41,6 +41,7 @@ import math
 import os
 import random
 import re
+import resource
 import select
 import signal
 import socket
@@ -54,6 +55,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from rover.protocol import encode_telemetry
+from rover.recording import frame_telemetry, read_recording
+from rover.sim.legacy_client import LegacyClient
 
 REPO = Path(__file__).resolve().parent.parent
 SOCKET_IO_PATH = "/socket.io/?EIO=4&transport=websocket"
@@ -336,7 +341,6 @@ class Telemetry:
     def __init__(self, data: Path):
         self.payloads = []
         try:
-            from rover.recording import frame_telemetry, read_recording
             recording = read_recording(data)
             for frame in recording.frames[::25]:
                 self.payloads.append(frame_telemetry(frame, frame.image_path.read_bytes(), [(10.5, 20.25)]))
@@ -346,7 +350,6 @@ class Telemetry:
             image = np.full((160, 320, 3), (200, 180, 160), np.uint8)
             image[:60] = (90, 70, 60)
             jpeg = cv2.imencode(".jpg", image)[1].tobytes()
-            from rover.protocol import encode_telemetry
             self.payloads.append(encode_telemetry(
                 steering_angle=0, throttle=0, brake=0, speed=0, x=99.67, y=85.59, pitch=0, yaw=56.8, roll=0,
                 near_sample=False, picking_up=False, samples=[(10.5, 20.25)],
@@ -400,8 +403,9 @@ class Campaign:
     def note(self, problem: str) -> None:
         self.problems[problem] += 1
 
-    def exchange(self, family: str, wire: bytes, expected: int) -> None:
-        """Send ``wire`` and a sync telemetry; ``expected`` replies are owed for the wire's own events."""
+    def exchange(self, family: str, wire: bytes, expected: int, label: str = "") -> None:
+        """Send ``wire`` and a sync telemetry; ``expected`` replies are owed for the wire's own events.
+        ``label`` names the case in the problem list."""
         self.ack += 1
         sync = text_message(event_text(self.telemetry.pick(self.rng), self.ack))
         conn = self.connection()
@@ -430,7 +434,7 @@ class Campaign:
         self.score["replies"] += len(events)
         if len(events) < expected + 1:
             self.score["missing_replies"] += expected + 1 - len(events)
-            self.note(f"{family}: {expected + 1 - len(events)} replies missing")
+            self.note(f"{family}: {expected + 1 - len(events)} replies missing {label}")
         elif len(events) > expected + 1:
             self.score["extra_replies"] += len(events) - expected - 1
         for arrival, packet in events:
@@ -551,16 +555,13 @@ class Campaign:
         if packet == "1" or rng.random() < 0.01:
             self.expect_close("framing", text_message("1"), (1000, None))  # engine.io CLOSE: the client hangs up
             return
-        if rng.random() < 0.08:
-            wire = client_frame(2, os.urandom(rng.randint(0, 3000)))  # a binary websocket message
-        else:
-            wire = text_message(packet)
+        if rng.random() < 0.08:  # a binary websocket message instead
+            self.exchange("framing", client_frame(2, os.urandom(rng.randint(0, 3000))), 0)
+            return
+        wire = text_message(packet)
         shaped = 1 if TELEMETRY_SHAPED.match(packet) or packet.startswith("42/,") and packet[4:].startswith(
             '["telemetry"') and _is_json(packet[4:]) else 0
-        if packet == "421" + body:
-            self.exchange("framing", wire, 1)  # answered, plus an ack for id 1 the reader skips
-            return
-        self.exchange("framing", wire, shaped)
+        self.exchange("framing", wire, shaped, repr(packet[:30]))  # "421...": an ack too, which the reader skips
 
     def case_fragmentation(self) -> None:
         rng = self.rng
@@ -628,7 +629,7 @@ class Campaign:
             client.close()
         elif kind == 2:  # upgrade requests the server must refuse with a 4xx, never a 500
             request = rng.choice([
-                upgrade_request(port).replace(b"Sec-WebSocket-Version: 13", b"Sec-WebSocket-Version: 8"),
+                upgrade_request(port).replace(b"Sec-WebSocket-Version: 13", b"Sec-WebSocket-Version: 7"),
                 upgrade_request(port).replace(b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n", b""),
                 upgrade_request(port, path="/socket.io/?EIO=2&transport=websocket"),
                 upgrade_request(port, path="/socket.io/?EIO=4&transport=carrier-pigeon"),
@@ -697,6 +698,59 @@ class Campaign:
                 self.check_bystander()
 
 
+def idle_connections_check(port: int, count: int, telemetry: Telemetry, rng: random.Random,
+                           frames: int = 100) -> dict:
+    """Hold ``count`` idle connections open (a third silent TCP, a third half-sent requests, a third
+    websockets that never send a packet), then connect the simulator's client and drive ``frames``
+    telemetry through it while they stay open. Returns the figures."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft < count + 256:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (min(hard, count + 256), hard))
+    held, started = [], time.monotonic()
+    for index in range(count):
+        kind = index % 3
+        if kind == 2:
+            client = RawClient(port)
+            try:
+                held.append(client.connect().sock)
+            except (Closed, TimeoutError, OSError):
+                client.close()
+            continue
+        sock = socket.create_connection(("127.0.0.1", port))
+        if kind == 1:
+            sock.sendall(b"GET /status HTTP/1.1\r\nHost: 127.0.0.1")
+        held.append(sock)
+    opened = time.monotonic() - started
+    answered, latencies = 0, []
+    try:
+        with LegacyClient("127.0.0.1", port, timeout=20) as simulator:
+            for _ in range(frames):
+                start = time.monotonic()
+                simulator.send_event("telemetry", telemetry.pick(rng))
+                name, data = simulator.receive_event()
+                latencies.append(time.monotonic() - start)
+                answered += name == "data" and reply_problem("42" + json.dumps([name, data])) is None
+        connected = True
+    except (ConnectionError, TimeoutError, OSError):
+        connected = False
+    still_open = sum(not _closed(sock) for sock in held)
+    for sock in held:
+        sock.close()
+    return {"idle_connections": count, "opened_in_s": round(opened, 1), "simulator_connected": connected,
+            "simulator_frames": frames, "simulator_answered": answered,
+            "simulator_max_ms": round(max(latencies, default=0) * 1000, 1),
+            "idle_still_open_by_server": still_open}
+
+
+def _closed(sock: socket.socket) -> bool:
+    """Has the server closed this connection (without blocking)?"""
+    try:
+        ready, _, _ = select.select([sock], [], [], 0)
+        return bool(ready) and not sock.recv(65536, socket.MSG_PEEK)
+    except OSError:
+        return True
+
+
 def _is_json(text: str) -> bool:
     try:
         json.loads(text)
@@ -749,6 +803,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-bytes", type=int, default=16_000_000, help="largest oversize message (bytes)")
     parser.add_argument("--data", default=str(REPO.parent / "shared" / "udacity" / "test_dataset"))
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    parser.add_argument("--idle", type=int, default=0, metavar="N",
+                        help="first hold N idle connections open and drive the simulator's client through them")
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
     telemetry = Telemetry(Path(args.data))
@@ -757,6 +813,7 @@ def main(argv: list[str] | None = None) -> int:
         config.write_text(f"[server]\nmax_message_bytes = {LIMIT}\n")
         proc, port, lines = start_server(config)
         try:
+            idle = idle_connections_check(port, args.idle, telemetry, rng) if args.idle else None
             campaign = Campaign(port, telemetry, rng, args.max_bytes, proc.pid)
             for _ in range(20):  # warm-up: caches, first map redraws
                 campaign.check_bystander()
@@ -795,6 +852,8 @@ def main(argv: list[str] | None = None) -> int:
         "log_lines": len(lines), "log_bytes": len(log_text), "tracebacks": log_text.count("Traceback"),
         "problems": dict(campaign.problems.most_common(20)),
     }
+    if idle is not None:
+        result["idle"] = idle
     if args.json:
         print(json.dumps(result))
     else:
@@ -810,10 +869,16 @@ def main(argv: list[str] | None = None) -> int:
         rss = result["rss_mb"]
         print(f"server RSS {rss['start']} -> {rss['end']} MB (growth {rss['growth']} MB), peak {rss['peak']} MB")
         print(f"server log: {result['log_lines']} lines, {result['log_bytes']} bytes, {result['tracebacks']} tracebacks")
+        if idle is not None:
+            print(f"{idle['idle_connections']} idle connections held (opened in {idle['opened_in_s']} s; "
+                  f"{idle['idle_still_open_by_server']} still open on the server's side at the end): the simulator's "
+                  f"client connected {idle['simulator_connected']}, answered {idle['simulator_answered']} of "
+                  f"{idle['simulator_frames']}, slowest {idle['simulator_max_ms']} ms")
         for problem, count in result["problems"].items():
             print(f"  {count:6d}  {problem}")
     failed = (result["missing_replies"] or result["malformed_replies"] or result["crashes"]
-              or result["bystander_missed"] or result["wrong_close_status"] or result["wrong_http_status"])
+              or result["bystander_missed"] or result["wrong_close_status"] or result["wrong_http_status"]
+              or (idle is not None and idle["simulator_answered"] < idle["simulator_frames"]))
     return 1 if failed else 0
 
 
