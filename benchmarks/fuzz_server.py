@@ -58,7 +58,7 @@ import numpy as np
 
 from rover.protocol import encode_telemetry
 from rover.recording import frame_telemetry, read_recording
-from rover.sim.legacy_client import LegacyClient
+from rover.sim.legacy_client import LegacyClient, client_frame
 
 REPO = Path(__file__).resolve().parent.parent
 SOCKET_IO_PATH = "/socket.io/?EIO=4&transport=websocket"
@@ -78,25 +78,6 @@ class Closed(ConnectionError):
 
 class Malformed(ValueError):
     """Bytes from the server that are not a websocket frame a client can read."""
-
-
-def client_frame(opcode: int, payload: bytes, fin: bool = True, masked: bool = True, rsv: int = 0,
-                 key: bytes | None = None) -> bytes:
-    """One client frame (RFC 6455 section 5.2), masked with ``key`` (random) unless told not to."""
-    length = len(payload)
-    head = bytes([(0x80 if fin else 0) | rsv << 4 | opcode])
-    flag = 0x80 if masked else 0
-    if length < 126:
-        head += bytes([flag | length])
-    elif length < 65536:
-        head += bytes([flag | 126]) + struct.pack("!H", length)
-    else:
-        head += bytes([flag | 127]) + struct.pack("!Q", length)
-    if not masked:
-        return head + payload
-    key = key or os.urandom(4)
-    stream = np.resize(np.frombuffer(key, np.uint8), length)
-    return head + key + (np.frombuffer(payload, np.uint8) ^ stream).tobytes()
 
 
 def fragmented(opcode: int, payload: bytes, sizes) -> bytes:

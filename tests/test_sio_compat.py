@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import socket
 import struct
 import warnings
@@ -12,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rover.sio_compat import OrjsonCodec, read_messages, unmask, use_fast_websocket_reads
+from rover.sim.legacy_client import client_frame as frame
+from rover.sio_compat import OrjsonCodec, read_messages, use_fast_websocket_reads
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=r"\s*Eventlet is deprecated", category=Warning)
@@ -20,23 +20,6 @@ with warnings.catch_warnings():
 
 use_fast_websocket_reads()
 EVENTLET_READER = vars(RFC6455WebSocket)["eventlet_iter_frames"]
-
-
-def frame(opcode: int, payload: bytes, *, fin: bool = True, masked: bool = True, rsv: int = 0) -> bytes:
-    """One client frame as RFC 6455 section 5.2 lays it out (masked with a random key unless told not to)."""
-    head = bytes([(0x80 if fin else 0) | rsv << 4 | opcode])
-    length = len(payload)
-    flag = 0x80 if masked else 0
-    if length < 126:
-        head += bytes([flag | length])
-    elif length < 65536:
-        head += bytes([flag | 126]) + struct.pack("!H", length)
-    else:
-        head += bytes([flag | 127]) + struct.pack("!Q", length)
-    if not masked:
-        return head + payload
-    key = os.urandom(4)
-    return head + key + unmask(payload, key)
 
 
 def fragments(opcode: int, payload: bytes, size: int) -> list[bytes]:

@@ -81,6 +81,25 @@ def text_frames(payload: bytes, fragment_bytes: int, mask_keys: bytes) -> bytes:
     return b"".join(parts)
 
 
+def client_frame(opcode: int, payload: bytes, fin: bool = True, masked: bool = True, rsv: int = 0) -> bytes:
+    """Any one client frame as RFC 6455 section 5.2 lays it out (masked with a random key unless told
+    not to), for tests and fuzzing that need frames no well-behaved client sends."""
+    length = len(payload)
+    head = bytes([(0x80 if fin else 0) | rsv << 4 | opcode])
+    flag = 0x80 if masked else 0
+    if length < 126:
+        head += bytes([flag | length])
+    elif length < 65536:
+        head += bytes([flag | 126]) + struct.pack("!H", length)
+    else:
+        head += bytes([flag | 127]) + struct.pack("!Q", length)
+    if not masked:
+        return head + payload
+    key = os.urandom(4)
+    stream = np.resize(np.frombuffer(key, np.uint8), length)
+    return head + key + (np.frombuffer(payload, np.uint8) ^ stream).tobytes()
+
+
 class LegacyProtocolError(ConnectionError):
     """Something the simulator's client would have rejected (it then drops the connection)."""
 
