@@ -65,8 +65,8 @@ class ServerConfig:
         _require(0 <= self.port < 65536, f"server.port: {self.port} is not a TCP port (0 = any free port)")
         _require(100_000 <= self.max_message_bytes <= MAX_MESSAGE_BYTES,
                  f"server.max_message_bytes must be within 100000..{MAX_MESSAGE_BYTES}, got {self.max_message_bytes}")
-        _require(0 < self.status_interval <= 3600, "server.status_interval must be within (0, 3600] s")
-        _require(0 <= self.warning_interval <= 3600, "server.warning_interval must be within [0, 3600] s")
+        _require(self.status_interval > 0, "server.status_interval must be positive")
+        _require(self.warning_interval >= 0, "server.warning_interval must not be negative")
         _require(8 <= self.max_connections <= MAX_CONNECTIONS,
                  f"server.max_connections must be within 8..{MAX_CONNECTIONS}, got {self.max_connections}")
         _require(0.5 <= self.handshake_timeout <= 3600, "server.handshake_timeout must be within [0.5, 3600] s")

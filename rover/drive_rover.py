@@ -180,12 +180,15 @@ class DriveServer:
         worker = eventlet.spawn(eventlet.wsgi.server, listener, self.wsgi, log=_WsgiLog(), debug=False,
                                 custom_pool=self.connections,
                                 socket_timeout=self.controller.config.server.handshake_timeout)
-        while not stopped() and not worker.dead:
-            eventlet.sleep(poll)
-        if worker.dead:
-            worker.wait()  # re-raises whatever ended the server
-        else:
-            worker.kill()
+        try:
+            while not stopped() and not worker.dead:
+                eventlet.sleep(poll)
+            if worker.dead:
+                worker.wait()  # re-raises whatever ended the server
+            else:
+                worker.kill()
+        finally:
+            self.connections.stop()
 
     def _on_telemetry(self, sid: str, *args) -> None:
         payload = args[0] if len(args) == 1 else ({} if not args else list(args))

@@ -126,6 +126,12 @@ class ConnectionGuard(eventlet.GreenPool):
                                     f"{self.handshake_timeout:g} s")
             self._close(connection)
 
+    def stop(self) -> None:
+        """Stop the handshake-timeout watchdog (the server has stopped)."""
+        if self._watchdog is not None:
+            self._watchdog.kill()
+            self._watchdog = None
+
     def _expire_forever(self) -> None:
         while True:
             eventlet.sleep(min(1.0, self.handshake_timeout / 4))

@@ -26,11 +26,17 @@ itself), is unmaintained. So we keep the maintained 5.x / 4.x releases and add, 
   eventlet only adds them when a client asks, which the simulator does not, so this only
   guards against other clients changing what the server promises.
 
-Verified against python-socketio 5.19.0, python-engineio 4.15.3 and eventlet 0.41.4 (the
-hooks used: ``socketio.Server._handle_event``, ``_handle_connect``,
-``_engineio_server_class``, ``engineio.Server._trigger_event`` on ``connect`` (called after
-the session's socket is registered and before the websocket loop starts) and
-``engineio.socket.Socket.receive``). tests/test_server.py exercises all of it with a
+Hostile or broken input (issue 12) is kept from the libraries' weak spots here too: messages
+engine.io cannot decode (empty, unknown type) are skipped before it sees them, binary packets
+are refused, a telemetry whose JSON cannot be read is still answered, a client that does not
+read its replies is dropped once ``send_queue_limit`` packets wait for it, and every refusal is
+counted and logged once per kind through :class:`BadPacketLog`.
+
+Verified against python-socketio 5.19.0 / 5.20.0, python-engineio 4.15.3 and eventlet 0.41.4
+(the hooks used: ``socketio.Server._handle_event``, ``_handle_eio_message``, ``_binary_packet``,
+``_handle_connect``, ``_engineio_server_class``, ``engineio.Server._trigger_event`` on
+``connect`` (called after the session's socket is registered and before the websocket loop
+starts), ``engineio.socket.Socket.receive``, ``send``, ``queue`` and ``_websocket_handler``). tests/test_server.py exercises all of it with a
 simulator-faithful client, so a dependency upgrade that moves these hooks fails there.
 
 Separately, :func:`use_fast_websocket_unmasking` replaces eventlet's byte-by-byte unmasking
@@ -98,10 +104,12 @@ class BadPacketLog:
         self.counts[kind] = self.counts.get(kind, 0) + 1
         if not self._due(kind):
             return False
+        suffix = f" ({self.counts[kind]} so far)"
         if record.exc_info and record.exc_info[1] is not None:
-            record.msg = f"{record.msg} ({type(record.exc_info[1]).__name__}: {str(record.exc_info[1])[:120]})"
+            error = record.exc_info[1]
+            suffix = f" ({type(error).__name__}: {str(error)[:120]}){suffix}".replace("%", "%%")
         record.exc_info = record.exc_text = None
-        record.msg = f"{record.msg} ({self.counts[kind]} so far)"
+        record.msg = f"{record.msg}{suffix}"
         return True
 
 
