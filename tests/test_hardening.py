@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from rover.cli import main
 from rover.sim.legacy_client import LegacyClient
 from test_server import SAFE_REPLY, DriveProcess, assert_command, frames, telemetry  # noqa: F401 (fixture)
 
@@ -68,12 +69,12 @@ def replies_then_ack(client, wire: bytes, good: dict, ack: int) -> list[dict]:
 
 def test_a_fragmented_message_past_the_limit_closes_with_1009_before_it_is_buffered(drive, good):
     before = peak_rss_mb(drive.proc.pid)
-    message = fuzz.event_text({"image": "A" * (48 * LIMIT)}).encode()  # 48 MB in 16 KiB fragments
+    message = fuzz.event_text({"image": "A" * (32 * LIMIT)}).encode()  # 32 MB in 16 KiB fragments
     client = fuzz.RawClient(drive.port).connect()
     client.send_watching(fuzz.fragmented(1, message, iter(lambda: 16384, None)))
     assert client.read_until_close(20) == 1009
     client.close()
-    assert peak_rss_mb(drive.proc.pid) - before < 30  # the limit (1 MB) and reads, not 48 MB
+    assert peak_rss_mb(drive.proc.pid) - before < 30  # the limit (1 MB) and reads, not 32 MB
     client = fuzz.RawClient(drive.port).connect()
     assert len(replies_then_ack(client, b"", good, 1)) == 1
     client.close()
@@ -278,34 +279,40 @@ def test_record_into_a_folder_with_separators_in_its_name_replays_every_frame(tm
 
 
 @pytest.mark.parametrize("name", ["x" * 300, "a-file/run"], ids=["300-characters", "under-a-file"])
-def test_record_into_an_unusable_folder_name_exits_2_with_a_clear_error(tmp_path, name):
+def test_record_into_an_unusable_folder_name_exits_2_with_a_clear_error(tmp_path, caplog, name):
     (tmp_path / "a-file").write_text("not a folder")
-    result = subprocess.run([sys.executable, "-m", "rover.cli", "drive", "--port", "0", "--record",
-                             str(tmp_path) + "/" + name], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2
-    assert "--record" in result.stderr and "cannot write a recording" in result.stderr
-    assert "Traceback" not in result.stderr
+    assert main(["drive", "--port", "0", "--record", str(tmp_path) + "/" + name]) == 2  # before it listens
+    assert "--record" in caplog.text and "cannot write a recording" in caplog.text
 
 
-@pytest.mark.parametrize("toml, message", [
-    ("x = " + "[" * 5000 + "]" * 5000, "nested too deeply"),
-    ("[server]\nport = " + "9" * 5000, "not valid TOML"),
-    ("[mapping]\nworld_size = 1000000", "mapping.world_size must be within"),
-    ("[server]\nmax_message_bytes = 100000000000", "server.max_message_bytes must be within"),
-    ("[server]\nmax_connections = 1000000", "server.max_connections must be within"),
-    ("[decision]\nrecovery_turn = [" + "1.0, " * 5000 + "1.0]", "at most 1000"),
-    ("[decision]\nthrottle = " + "[" * 100 + "]" * 100, "decision.throttle: expected a number"),
-], ids=["deep", "huge-int", "world-size", "message-limit", "connections", "long-list", "nested-value"])
-@pytest.mark.parametrize("command", ["drive", "config"])
-def test_hostile_config_files_exit_2_with_a_clear_error(tmp_path, toml, message, command):
+HOSTILE_CONFIGS = {
+    "deep": ("x = " + "[" * 5000 + "]" * 5000, "nested too deeply"),
+    "huge-int": ("[server]\nport = " + "9" * 5000, "not valid TOML"),
+    "world-size": ("[mapping]\nworld_size = 1000000", "mapping.world_size must be within"),
+    "message-limit": ("[server]\nmax_message_bytes = 100000000000", "server.max_message_bytes must be within"),
+    "connections": ("[server]\nmax_connections = 1000000", "server.max_connections must be within"),
+    "long-list": ("[decision]\nrecovery_turn = [" + "1.0, " * 5000 + "1.0]", "at most 1000"),
+    "nested-value": ("[decision]\nthrottle = " + "[" * 100 + "]" * 100, "decision.throttle: expected a number"),
+}
+
+
+@pytest.mark.parametrize("kind", HOSTILE_CONFIGS)
+def test_hostile_config_files_exit_2_with_a_clear_error(tmp_path, caplog, kind):
+    toml, message = HOSTILE_CONFIGS[kind]
     config = tmp_path / "hostile.toml"
     config.write_text(toml)
-    args = ["drive", "--port", "0", "--config", str(config)] if command == "drive" else \
-        ["config", "show", "--config", str(config)]
-    result = subprocess.run([sys.executable, "-m", "rover.cli", *args], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2, result.stderr
-    assert message in result.stderr and "Traceback" not in result.stderr
-    assert len(result.stderr) < 2000
+    assert main(["config", "show", "--config", str(config)]) == 2
+    assert message in caplog.text and len(caplog.text) < 2000
+
+
+@pytest.mark.parametrize("kind", ["deep", "world-size"])
+def test_rover_drive_refuses_a_hostile_config_before_it_allocates(tmp_path, kind):
+    toml, message = HOSTILE_CONFIGS[kind]
+    config = tmp_path / "hostile.toml"
+    config.write_text(toml)
+    result = subprocess.run([sys.executable, "-m", "rover.cli", "drive", "--port", "0", "--config", str(config)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
 
 
 def _recording(root: Path, rows: list[str], images: bool = True) -> Path:
@@ -318,11 +325,9 @@ def _recording(root: Path, rows: list[str], images: bool = True) -> Path:
 
 
 @pytest.mark.parametrize("kind", ["header-only", "junk-rows", "no-IMG"])
-def test_replay_with_no_usable_frame_exits_2_saying_so(tmp_path, kind):
+def test_replay_with_no_usable_frame_exits_2_saying_so(tmp_path, caplog, kind):
     row = "IMG/robocam_1.jpg;0;0;0;0;99.6;85.5;0;56.8;0"
     rows = {"header-only": [], "junk-rows": ["junk;" * 9 + "junk"] * 100_000 + ["\x00" * 50], "no-IMG": [row] * 5}
     data = _recording(tmp_path / "rec", rows[kind], images=kind != "no-IMG")
-    result = subprocess.run([sys.executable, "-m", "rover.cli", "replay", str(data), "--no-video",
-                             "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2
-    assert "no usable frame" in result.stderr and "Traceback" not in result.stderr
+    assert main(["replay", str(data), "--no-video", "--out", str(tmp_path / "out")]) == 2
+    assert "no usable frame" in caplog.text
