@@ -329,7 +329,7 @@ def read_messages(ws) -> Iterator[str | bytes]:
             buffer += chunk
 
     parts: list[bytes] | None = None  # masked payloads of the data message being received
-    keys: list[bytes] = []  # their masks, each repeated to its payload's length
+    keys: list[bytes] = []  # their 4-byte masks (repeated to each payload's length only once it is whole)
     kind = 1  # its opcode: 1 text, 2 binary
     message_bytes = 0  # its payload so far
     try:
@@ -370,10 +370,11 @@ def read_messages(ws) -> Iterator[str | bytes]:
             if opcode:
                 parts, keys, kind = [], [], opcode
             parts.append(payload)
-            keys.append((key * (length // 4 + 1))[:length])
+            keys.append(key)
             if fin:  # one XOR for the whole message rather than one per 1016-byte fragment
                 data = np.bitwise_xor(np.frombuffer(b"".join(parts), np.uint8),
-                                      np.frombuffer(b"".join(keys), np.uint8)).tobytes()
+                                      np.frombuffer(b"".join((k * (len(p) // 4 + 1))[:len(p)]
+                                                             for k, p in zip(keys, parts)), np.uint8)).tobytes()
                 parts = None
                 if kind == 1:
                     try:
