@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.close()
         return 1
-    server = DriveServer(Controller(config, ground_truth), recorder, host=args.host, max_connections=max_connections)
+    server = DriveServer(Controller(config, ground_truth), recorder, host=host, max_connections=max_connections)
     bound_host, bound_port = listener.getsockname()[:2]
     stop = StopRequest()
     stop.install()  # before the line below, which tells a parent process it may now signal us
@@ -144,7 +144,7 @@ class DriveServer:
 
     Every request, websocket or HTTP, passes :class:`RequestGuard` (Host/Origin checks) and every
     connection :class:`ConnectionGuard` (cap, handshake timeout); see rover/server_guard.py.
-    ``host`` is ``--host`` when given (its name is then accepted in Host headers too).
+    ``host`` is the address it listens on (``--host`` or server.host), accepted in Host headers too.
     """
 
     def __init__(self, controller: Controller, recorder: RecordingWriter | None = None, host: str | None = None,
