@@ -106,6 +106,16 @@ def upgrade_request(port: int, host: str | None = None, origin: str | None = Non
     return ("\r\n".join(lines) + "\r\n" + extra + "\r\n").encode("latin-1")
 
 
+def ready(sock: socket.socket, timeout: float, write: bool = False) -> tuple[bool, bool]:
+    """(readable, writable) within ``timeout`` s; poll, not select, which fails above descriptor 1023."""
+    poller = select.poll()
+    poller.register(sock, select.POLLIN | (select.POLLOUT if write else 0))
+    events = 0
+    for _, mask in poller.poll(max(timeout, 0) * 1000):
+        events |= mask
+    return bool(events & (select.POLLIN | select.POLLHUP | select.POLLERR)), bool(events & select.POLLOUT)
+
+
 def http_status(head: bytes) -> int | None:
     match = re.match(rb"HTTP/1\.[01] (\d{3})", head)
     return int(match.group(1)) if match else None
@@ -162,7 +172,7 @@ class RawClient:
         """
         view, pos = memoryview(data), 0
         while pos < len(data):
-            readable, writable, _ = select.select([self.sock], [self.sock], [], self.timeout)
+            readable, writable = ready(self.sock, self.timeout, write=True)
             if readable:
                 try:
                     chunk = self.sock.recv(1 << 20)
@@ -202,8 +212,7 @@ class RawClient:
             self.sock = None
 
     def _fill(self, timeout: float) -> None:
-        ready, _, _ = select.select([self.sock], [], [], max(timeout, 0))
-        if not ready:
+        if not ready(self.sock, timeout)[0]:
             raise TimeoutError("nothing from the server")
         try:
             chunk = self.sock.recv(1 << 20)
@@ -726,8 +735,7 @@ def idle_connections_check(port: int, count: int, telemetry: Telemetry, rng: ran
 def _closed(sock: socket.socket) -> bool:
     """Has the server closed this connection (without blocking)?"""
     try:
-        ready, _, _ = select.select([sock], [], [], 0)
-        return bool(ready) and not sock.recv(65536, socket.MSG_PEEK)
+        return ready(sock, 0)[0] and not sock.recv(65536, socket.MSG_PEEK)
     except OSError:
         return True
 
