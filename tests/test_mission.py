@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
+import time
 from dataclasses import replace
 
 import cv2
@@ -135,3 +138,33 @@ def test_rover_mission_refuses_bad_options_by_name(tmp_path):
         result = subprocess.run([sys.executable, "-m", "rover.cli", "mission", "--out", str(tmp_path), *flags],
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and name in result.stderr
+
+
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children", encoding="ascii") as handle:
+        return [int(child) for child in handle.read().split()]
+
+
+def test_sigterm_to_rover_mission_stops_its_rover_drive_child(tmp_path):
+    mission = subprocess.Popen([sys.executable, "-m", "rover.cli", "mission", "--world-seed", "1", "--no-video",
+                                "--max-time", "900", "--out", str(tmp_path)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children: list[int] = []
+    try:
+        drive_log = tmp_path / "drive.log"
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and "listening" not in (drive_log.read_text() if drive_log.exists() else ""):
+            time.sleep(0.1)
+        children = _children(mission.pid)
+        assert children, "rover mission started no rover drive"
+        mission.send_signal(signal.SIGTERM)
+        assert mission.wait(timeout=30) != 0
+        for child in children:
+            assert not os.path.exists(f"/proc/{child}") or open(f"/proc/{child}/stat").read().split()[2] == "Z", \
+                f"rover drive child {child} outlived its mission"
+    finally:
+        if mission.poll() is None:
+            mission.kill()
+        for child in children:
+            if os.path.exists(f"/proc/{child}"):
+                os.kill(child, signal.SIGKILL)

@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -457,7 +458,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--in-process", action="store_true", help="run the controller in this process (no sockets)")
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
+    signal.signal(signal.SIGTERM, _interrupt)  # so the finally blocks stop the rover drive child
     if args.max_time <= 0:
         raise ConfigError(f"--max-time must be positive, got {args.max_time}")
     if not 0 < args.frame_dt <= 1.0:
