@@ -78,6 +78,9 @@ class PerceptionConfig:
     rock_min_pixels: int = 3  # [px] smallest yellow blob counted as a rock
     rock_range: float = 10.0  # [m] rocks farther than this are ignored
     rock_size: float = 0.17  # [m] a sample's width (sim-facts §3: 0.14-0.20), to range one lying off the floor
+    rock_ground_rows: int = 3  # [px] image rows under a rock blob looked at for the floor it lies on
+    rock_ground_share: float = 0.25  # share of those pixels that must be terrain for the blob's base to range it
+    rock_width_min_px: int = 4  # [px] narrowest blob ranged by its width (where its base cannot be); narrower: dropped
 
     def __post_init__(self):
         _check_range("perception.terrain", self.terrain_low, self.terrain_high)
@@ -97,12 +100,21 @@ class PerceptionConfig:
         _require(self.rock_min_pixels >= 1, "perception.rock_min_pixels must be at least 1")
         _require(self.rock_range > 0, "perception.rock_range must be positive")
         _require(self.rock_size > 0, "perception.rock_size must be positive")
+        _require(self.rock_ground_rows >= 1, "perception.rock_ground_rows must be at least 1")
+        _require(0 <= self.rock_ground_share <= 1, "perception.rock_ground_share must be within [0, 1]")
+        _require(self.rock_width_min_px >= 1, "perception.rock_width_min_px must be at least 1")
 
 
 @dataclass(frozen=True)
 class MappingConfig:
     world_size: int = 200  # [m] the world map is world_size x world_size cells of 1 m
-    rock_merge_radius: float = 3.0  # [m] sightings this close to a located rock are one rock (spawn points are >= 7 m apart)
+    rock_merge_radius: float = 1.5  # [m] sightings this close to a rock's mean are that rock
+    # A rock counts as located (for replay's metrics, the map and the decision's trips alike) once
+    # seen this often, from viewpoints this far apart, its sightings this close (RMS) to their mean.
+    rock_min_sightings: int = 3
+    rock_min_baseline: float = 1.0  # [m]
+    rock_max_spread: float = 1.0  # [m]
+    rock_exclusion_radius: float = 5.0  # [m] of located rocks this close only the most seen counts (spawns >= 7 m apart)
     # Weight of a frame's obstacle vote against its navigable vote. The floor darkens in the
     # walls' shadow, so the last metre of floor reads as obstacle from every viewpoint; on the
     # Udacity test_dataset 1.0 gives 23.3% mapped at 98.7% fidelity, 0.3 gives 26.9% at 96.6%.
@@ -116,7 +128,11 @@ class MappingConfig:
         _require(self.world_size > 0, "mapping.world_size must be positive")
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
         _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
-        _require(0 < self.obstacle_weight <= 1,
+        _require(self.rock_min_sightings >= 1, "mapping.rock_min_sightings must be at least 1")
+        _require(self.rock_min_baseline >= 0, "mapping.rock_min_baseline must not be negative")
+        _require(self.rock_max_spread >= 0, "mapping.rock_max_spread must not be negative")
+        _require(self.rock_exclusion_radius >= 0, "mapping.rock_exclusion_radius must not be negative")
+        _require(0 < self.obstacle_weight <= 9,
                  f"mapping.obstacle_weight must be in (0, 1], got {self.obstacle_weight}")
 
 
@@ -168,7 +184,6 @@ class DecisionConfig:
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
     rock_seek_radius: float = 3.0  # [m] trips to a located rock end this close to it
     rock_done_radius: float = 5.0  # [m] a located rock this close to a pickup is that sample (spawns >= 7 m apart)
-    rock_seek_sightings: int = 3  # located this often, an uncollected rock is worth a trip of its own
     rock_seek_trips: int = 3  # [trips] most trips to one located rock, each ending on another side of it
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
     pickup_backout: float = 2.0  # [s] backing straight out after a pickup, before resuming
@@ -209,7 +224,7 @@ class DecisionConfig:
                     "blocked_distance", "reverse_check_time", "reverse_min_progress", "stop_turn_timeout",
                     "turn_stall_time", "reverse_throttle", "recovery_window", "rock_range", "approach_speed",
                     "approach_gain", "approach_timeout", "rock_lost_time", "rock_merge_radius", "rock_seek_radius",
-                    "rock_done_radius", "rock_seek_sightings", "rock_seek_trips", "pickup_retry", "pickup_backout",
+                    "rock_done_radius", "rock_seek_trips", "pickup_retry", "pickup_backout",
                     "stagnation_time", "frontier_retry", "wall_margin", "explore_radius", "search_radius",
                     "revisit_distance", "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius",
                     "replan_interval", "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead",

@@ -703,7 +703,7 @@ def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool
     radius = cfg.rock_seek_radius
     passed_over = [(x, y) for x, y, until in memory.rock_ignored if until > s.now] + memory.rocks_absent
     candidates = []  # (distance [m], rock, goals of its earlier trips)
-    for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings):
+    for rock in s.worldmap.rock_positions():  # the located set replay scores: a ghost gets no trip
         trip_goals = [goal for sought, goal in memory.rock_trips if math.dist(sought, rock) < radius]
         if (len(trip_goals) < cfg.rock_seek_trips
                 and all(math.dist(rock, spot) >= cfg.rock_done_radius for spot in memory.collected)

@@ -105,6 +105,7 @@ class Perception:
     obs_cells: np.ndarray = field(default_factory=_empty_cells)
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
     origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
+    viewpoint: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was taken
     labels: np.ndarray | None = field(default=None, repr=False)  # (160, 320) uint8 top-down class codes
     grid: "PixelGrid | None" = field(default=None, repr=False)  # the polar coordinates of the labels' pixels
 
@@ -396,7 +397,7 @@ class Perceiver:
         flat = labels.ravel()
         # Each channel of the labels against its class code: two calls instead of three compares and a merge.
         vision = cv2.compare(cv2.cvtColor(labels, cv2.COLOR_GRAY2RGB), _VISION_CODES, cv2.CMP_EQ)
-        perception = Perception(vision_image=vision, labels=labels, grid=self.grid)
+        perception = Perception(vision_image=vision, labels=labels, grid=self.grid, viewpoint=(pose.x, pose.y))
         tilt = max(abs(signed_angle(pose.pitch)), abs(signed_angle(pose.roll)))
         if tilt <= cfg.max_tilt:
             perception.mapped = True
@@ -410,7 +411,7 @@ class Perceiver:
             perception.nav_cells = cells[classes == NAVIGABLE]
             perception.obs_cells = cells[classes == OBSTACLE]
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
-            self._locate_rocks(rock, first_row, to_ground, pose, perception)
+            self._locate_rocks(rock, terrain, first_row, to_ground, pose, perception)
         return perception
 
     def _world_cells(self, seen: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
@@ -431,29 +432,45 @@ class Perceiver:
         kept = ((xi - 1).astype(np.uint32) < size) & ((yi - 1).astype(np.uint32) < size)
         return cells[kept].astype(np.int64), kept
 
-    def _locate_rocks(self, rock: np.ndarray, first_row: int, to_ground: np.ndarray, pose: Pose,
-                      perception: Perception) -> None:
-        """Each yellow blob's base (its lowest row, at its centroid column) projected onto the ground.
+    def _locate_rocks(self, rock: np.ndarray, terrain: np.ndarray, first_row: int, to_ground: np.ndarray,
+                      pose: Pose, perception: Perception) -> None:
+        """Each yellow blob ranged on the ground, or dropped.
 
-        A sample lying on a wall's slope sits above the floor, so its base projects far beyond
-        it, or past the horizon. When the ground puts a blob more than twice as far as its width
-        does (``rock_size`` seen across that many pixels), the width's distance is used instead.
-        ``rock`` is the rock mask of the image rows from ``first_row`` down."""
+        A sample lies on the floor, so where the floor is visible right under a blob (at least
+        rock_ground_share of the rock_ground_rows image rows below it are terrain), its base (lowest
+        row, centroid column) projects onto the ground where it lies. Where it is not (the blob sits
+        on a wall, or something nearer hides its foot), the base would project past the rock, and
+        the blob's width (``rock_size`` across that many pixels) ranges it instead; one narrower than
+        rock_width_min_px is dropped, as a pixel's error there is a metre's. A blob whose base lies
+        beyond rock_range on the ground, or above the horizon, is dropped too: the rock can only be
+        farther than where its lowest pixel meets the ground. A base more than twice as far as the
+        width says is a sample above the floor, ranged by its width. ``rock`` and ``terrain`` are
+        masks of the image rows from ``first_row`` down."""
         cfg = self.config
         count, _, stats, centroids = cv2.connectedComponentsWithStats(rock, connectivity=8)
         # The homography's w changes sign at the horizon; the image's bottom centre is ground in front.
         front = to_ground[2] @ np.array([(IMAGE_WIDTH - 1) / 2, IMAGE_HEIGHT - 1, 1.0])
+        rows = terrain.shape[0]
         best = None
         for label in range(1, count):
-            if stats[label, cv2.CC_STAT_AREA] < cfg.rock_min_pixels:
+            left_px, top, width, height, area = stats[label]
+            if area < cfg.rock_min_pixels:
                 continue
-            base_v = first_row + stats[label, cv2.CC_STAT_TOP] + stats[label, cv2.CC_STAT_HEIGHT] - 0.5
+            bottom = top + height  # first row below the blob, in the mask's rows
             u = centroids[label, 0]
-            g = to_ground @ np.array([u, base_v, 1.0])
-            by_size = cfg.focal_px * cfg.rock_size / stats[label, cv2.CC_STAT_WIDTH]
-            if g[2] * front > 0 and math.hypot(g[0] / g[2] - cfg.camera_forward, g[1] / g[2]) <= 2.0 * by_size:
-                forward, left = g[0] / g[2], g[1] / g[2]
-            else:
+            g = to_ground @ np.array([u, first_row + bottom - 0.5, 1.0])
+            if g[2] * front <= 0:
+                continue  # at or above the horizon
+            forward, left = g[0] / g[2], g[1] / g[2]
+            base_dist = math.hypot(forward, left)
+            if base_dist > cfg.rock_range:
+                continue
+            under = terrain[bottom:bottom + cfg.rock_ground_rows, left_px:left_px + width]
+            ground_seen = bottom >= rows or cv2.countNonZero(under) >= cfg.rock_ground_share * under.size
+            by_size = cfg.focal_px * cfg.rock_size / width
+            if not ground_seen or math.hypot(forward - cfg.camera_forward, left) > 2.0 * by_size:
+                if width < cfg.rock_width_min_px:
+                    continue
                 bearing = math.atan2((IMAGE_WIDTH - 1) / 2 - u, cfg.focal_px)
                 forward = cfg.camera_forward + by_size * math.cos(bearing)
                 left = by_size * math.sin(bearing)
@@ -470,11 +487,34 @@ class Perceiver:
 
 @dataclass
 class LocatedRock:
-    """A rock seen one or more times; its position is the mean of its sightings."""
+    """A rock seen one or more times; its position is the mean of its sightings.
+
+    It counts as located (:meth:`WorldMap.rock_positions`) only once its sightings agree and were
+    taken from more than one place: a mis-ranged blob lands somewhere else from each viewpoint,
+    a rock on the floor lands on itself from all of them."""
 
     x: float  # [m] world x
     y: float  # [m] world y
     sightings: int = 1
+    spread: float = 0.0  # [m] RMS distance of the sightings from their mean
+    baseline: float = 0.0  # [m] farthest viewpoint of a sighting from the first one
+    first_view: tuple[float, float] | None = None  # [m] world (x, y) of the rover at the first sighting
+    _square_sum: float = 0.0  # [m^2] sum of the sightings' x^2 + y^2, for the spread
+
+    def add(self, x: float, y: float, viewpoint: tuple[float, float] | None) -> None:
+        n = self.sightings
+        if n == 1 and self._square_sum == 0.0:
+            self._square_sum = self.x * self.x + self.y * self.y
+        self.x = (self.x * n + x) / (n + 1)
+        self.y = (self.y * n + y) / (n + 1)
+        self.sightings = n + 1
+        self._square_sum += x * x + y * y
+        self.spread = math.sqrt(max(self._square_sum / self.sightings - self.x * self.x - self.y * self.y, 0.0))
+        if viewpoint is not None:
+            if self.first_view is None:
+                self.first_view = viewpoint
+            else:
+                self.baseline = max(self.baseline, math.dist(viewpoint, self.first_view))
 
 
 class WorldMap:
@@ -539,7 +579,7 @@ class WorldMap:
             self._planes[0].reshape(-1)[cells] += self.mapping.obstacle_weight * vote * (1.0 - share)
             self._draw(slice(low // self.size, (high - 1) // self.size + 1), rocks=False)
         for x, y in perception.rocks_world:
-            self.add_rock(x, y)
+            self.add_rock(x, y, perception.viewpoint)
 
     def _vote(self, cells: np.ndarray, origin: tuple[float, float] | None) -> np.ndarray | float:
         """Weight of this frame's vote for each flat cell: exp(-distance / vote_range)."""
@@ -550,8 +590,9 @@ class WorldMap:
         distance = np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
         return np.exp(distance * (-1.0 / scale))
 
-    def add_rock(self, x: float, y: float) -> None:
-        """Merge a sighting [m] into the nearest located rock within rock_merge_radius, else add one."""
+    def add_rock(self, x: float, y: float, viewpoint: tuple[float, float] | None = None) -> None:
+        """Merge a sighting [m], taken with the rover at ``viewpoint`` (world x, y [m]; None: unknown),
+        into the nearest located rock within rock_merge_radius, else add one."""
         xi, yi = int(math.floor(x)), int(math.floor(y))
         if 0 <= xi < self.size and 0 <= yi < self.size:
             self._planes[1, yi, xi] += 1.0
@@ -559,16 +600,27 @@ class WorldMap:
         radius = self.mapping.rock_merge_radius
         nearest = min(self.rocks, key=lambda r: (r.x - x) ** 2 + (r.y - y) ** 2, default=None)
         if nearest is not None and (nearest.x - x) ** 2 + (nearest.y - y) ** 2 <= radius * radius:
-            n = nearest.sightings
-            nearest.x = (nearest.x * n + x) / (n + 1)
-            nearest.y = (nearest.y * n + y) / (n + 1)
-            nearest.sightings = n + 1
+            nearest.add(x, y, viewpoint)
         else:
-            self.rocks.append(LocatedRock(x, y))
+            self.rocks.append(LocatedRock(x, y, first_view=viewpoint))
 
-    def rock_positions(self, min_sightings: int = 1) -> list[tuple[float, float]]:
-        """World (x, y) [m] of the located rocks seen at least ``min_sightings`` times."""
-        return [(r.x, r.y) for r in self.rocks if r.sightings >= min_sightings]
+    def located_rocks(self) -> list[LocatedRock]:
+        """The rocks that count as located: seen rock_min_sightings times, from viewpoints at least
+        rock_min_baseline apart, their sightings within rock_max_spread (RMS) of their mean; and of
+        those within rock_exclusion_radius of each other only the most seen (samples lie farther
+        apart: the others are the same rock mis-ranged from some viewpoints)."""
+        m = self.mapping
+        candidates = [r for r in self.rocks if r.sightings >= m.rock_min_sightings
+                      and r.baseline >= m.rock_min_baseline and r.spread <= m.rock_max_spread]
+        located: list[LocatedRock] = []
+        for rock in sorted(candidates, key=lambda r: -r.sightings):
+            if all(math.hypot(rock.x - other.x, rock.y - other.y) >= m.rock_exclusion_radius for other in located):
+                located.append(rock)
+        return located
+
+    def rock_positions(self) -> list[tuple[float, float]]:
+        """World (x, y) [m] of the located rocks (:meth:`located_rocks`)."""
+        return [(r.x, r.y) for r in self.located_rocks()]
 
     def navigable_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: navigable evidence > 0 and >= obstacle evidence."""

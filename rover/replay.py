@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -30,6 +31,8 @@ from rover.supporting_functions import map_metrics, map_overlay
 log = logging.getLogger(__name__)
 
 VIDEO_FPS = 25  # the recorder's rate (sim-facts §7)
+SPAWN_RADIUS = 1.0  # [m] a located rock this close to a spawn point is where a sample can be (sim-facts §3)
+ON_SPAWN_COLOUR, OFF_SPAWN_COLOUR = (255, 255, 0), (255, 0, 255)  # worldmap.png's rock marks (RGB)
 
 
 @dataclass
@@ -42,10 +45,12 @@ class ReplayResult:
     frames_mapped: int = 0  # used frames within perception.max_tilt, so added to the map
     skipped: list[SkippedRow] = field(default_factory=list)  # csv rows and unreadable images, by row
 
-    def metrics(self, ground_truth: np.ndarray | None) -> dict:
-        """The metrics.json document; fidelity/mapped are null without a ground truth."""
+    def metrics(self, ground_truth: np.ndarray | None, spawns: np.ndarray | None = None) -> dict:
+        """The metrics.json document; fidelity/mapped are null without a ground truth, rocks_near_spawn
+        and each rock's spawn_distance without spawn points."""
         scores = map_metrics(self.worldmap.image(), ground_truth) if ground_truth is not None else None
-        rocks = self.worldmap.rock_positions()
+        rocks = self.worldmap.located_rocks()
+        distances = [None if spawns is None else spawn_distance(r.x, r.y, spawns) for r in rocks]
         return {
             "frames": self.rows,
             "frames_used": self.frames_used,
@@ -54,7 +59,9 @@ class ReplayResult:
             "mapped_pct": None if scores is None else round(scores.mapped_pct, 2),
             "fidelity_pct": None if scores is None else round(scores.fidelity_pct, 2),
             "rocks_located": len(rocks),
-            "rocks": [[round(x, 2), round(y, 2)] for x, y in rocks],
+            "rocks_near_spawn": None if spawns is None else sum(d <= SPAWN_RADIUS for d in distances),
+            "rocks": [{"x": round(r.x, 2), "y": round(r.y, 2), "sightings": r.sightings,
+                       "spawn_distance": None if d is None else round(d, 2)} for r, d in zip(rocks, distances)],
             "skipped": [{"row": s.row, "reason": s.reason} for s in sorted(self.skipped, key=lambda s: s.row)],
         }
 
@@ -67,6 +74,35 @@ def load_ground_truth(path: str | Path, size: int) -> np.ndarray:
     if truth.shape != (size, size):
         raise ConfigError(f"{path}: ground truth is {truth.shape[1]}x{truth.shape[0]}, expected {size}x{size}")
     return truth
+
+
+def load_spawns(path: str | Path) -> np.ndarray:
+    """The sample spawn points (sample_spawn_points_xz.csv: header, then index, x, z per row) as an
+    (n, 2) float array of world (x, y) [m]; ConfigError naming the file and row otherwise."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the spawn points: {exc}") from None
+    points = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        fields = line.split(",")
+        try:
+            x, y = float(fields[1]), float(fields[2])
+        except (IndexError, ValueError):
+            raise ConfigError(f"{path}: line {number} is not 'index,x,z': {line[:60]!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ConfigError(f"{path}: line {number} has a non-finite coordinate")
+        points.append((x, y))
+    if not points:
+        raise ConfigError(f"{path}: no spawn points (expected a header line, then 'index,x,z' rows)")
+    return np.array(points, float)
+
+
+def spawn_distance(x: float, y: float, spawns: np.ndarray) -> float:
+    """[m] from world (x, y) to the nearest spawn point."""
+    return float(np.min(np.hypot(spawns[:, 0] - x, spawns[:, 1] - y)))
 
 
 def read_frame(path: Path) -> np.ndarray:
@@ -141,14 +177,22 @@ def open_video(path: Path) -> cv2.VideoWriter:
     return writer
 
 
-def write_outputs(result: ReplayResult, ground_truth: np.ndarray | None, out: Path) -> dict:
-    """metrics.json and worldmap.png (north-up, ground truth faint) into ``out``; returns the metrics."""
-    metrics = result.metrics(ground_truth)
+def write_outputs(result: ReplayResult, ground_truth: np.ndarray | None, out: Path,
+                  spawns: np.ndarray | None = None) -> dict:
+    """metrics.json and worldmap.png (north-up, ground truth faint) into ``out``; returns the metrics.
+
+    worldmap.png marks each located rock with a dot, and with spawn points given, one lying off
+    every spawn point with a ring in OFF_SPAWN_COLOUR instead."""
+    metrics = result.metrics(ground_truth, spawns)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     picture = map_overlay(result.worldmap.image(), ground_truth, truth_weight=0.3)
     size = picture.shape[0]
-    for x, y in result.worldmap.rock_positions():
-        cv2.circle(picture, (int(x), size - 1 - int(y)), 2, (255, 255, 0), -1)
+    for rock in metrics["rocks"]:
+        centre = (int(rock["x"]), size - 1 - int(rock["y"]))
+        if rock["spawn_distance"] is not None and rock["spawn_distance"] > SPAWN_RADIUS:
+            cv2.circle(picture, centre, 3, OFF_SPAWN_COLOUR, 1)
+        else:
+            cv2.circle(picture, centre, 2, ON_SPAWN_COLOUR, -1)
     cv2.imwrite(str(out / "worldmap.png"), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     return metrics
 
@@ -159,6 +203,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML file overlaid on the shipped defaults")
     parser.add_argument("--out", metavar="DIR", default="replay-out", help="output folder (default: replay-out/)")
     parser.add_argument("--no-video", action="store_true", help="skip OUT/mosaic.mp4")
+    parser.add_argument("--spawns", metavar="CSV", help="sample spawn points (sample_spawn_points_xz.csv): score "
+                        "each located rock by its distance to the nearest")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -169,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     truth = load_ground_truth(args.ground_truth, config.mapping.world_size) if args.ground_truth else None
+    spawns = load_spawns(args.spawns) if args.spawns else None
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -180,8 +227,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if video is not None:
             video.release()
-    metrics = write_outputs(result, truth, out)
+    metrics = write_outputs(result, truth, out, spawns)
     score = "" if truth is None else f", mapped {metrics['mapped_pct']}% at fidelity {metrics['fidelity_pct']}%"
+    near = "" if spawns is None else f" ({metrics['rocks_near_spawn']} within {SPAWN_RADIUS:g} m of a spawn point)"
     sys.stdout.write(f"{metrics['frames_used']} of {metrics['frames']} frames used ({metrics['frames_skipped']} "
-                     f"skipped){score}, {metrics['rocks_located']} rocks located; wrote {out}/\n")
+                     f"skipped){score}, {metrics['rocks_located']} rocks located{near}; wrote {out}/\n")
     return 0

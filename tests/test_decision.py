@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rover.config import DecisionConfig
+from rover.config import DecisionConfig, MappingConfig
 from rover.decision import (
     Mode, decide, drive, forward_clearance, get_steer_angle, no_obstacle_ahead, target_speed,
 )
@@ -19,6 +19,7 @@ from rover.protocol import Telemetry
 from rover.state import RoverState
 
 CONFIG = DecisionConfig()
+SIGHTINGS = MappingConfig().rock_min_sightings  # a rock seen this often, from places apart, is located
 BEAM = math.radians(CONFIG.beam_width)
 
 
@@ -543,19 +544,24 @@ def test_with_samples_missing_and_nothing_left_to_search_the_rover_revisits_the_
     assert math.hypot(x - 120.0, y - 100.0) >= CONFIG.revisit_distance
 
 
+def _sight(rig: Rig, x: float, y: float, sightings: int) -> None:
+    """``sightings`` sightings of a rock at (x, y), from viewpoints a metre apart along a line 5 m west."""
+    for i in range(sightings):
+        rig.state.worldmap.add_rock(x, y, (x - 5.0, y - 2.0 + i))
+
+
 def _stagnate_in_swept_corridor(rig: Rig, rock_sightings: int) -> None:
     """A swept corridor with a rock located (seen ``rock_sightings`` times) near its west end,
     and the rover going to and fro at its east end, finding nothing."""
     corridor(rig)
     _drove(rig, range(90, 131))
-    for _ in range(rock_sightings):
-        rig.state.worldmap.add_rock(92.0, 104.0)
+    _sight(rig, 92.0, 104.0, rock_sightings)
     _find_nothing(rig, 120.0, sample_count=2)
 
 
 def test_a_located_rock_no_pickup_took_gets_a_trip_that_ends_in_an_approach():
     rig = Rig()
-    _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings)
+    _stagnate_in_swept_corridor(rig, SIGHTINGS)
     memory = rig.state.navigation
     assert rig.mode is Mode.GOTO and memory.sought_rock == pytest.approx((92.0, 104.0))
     goal = memory.goal
@@ -569,7 +575,7 @@ def test_a_trip_that_finds_no_rock_at_its_end_drops_that_rock():
     """A mis-ranged sighting leaves a located rock where there is none: after a trip there shows
     nothing, no further trip goes there."""
     rig = Rig()
-    _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings)
+    _stagnate_in_swept_corridor(rig, SIGHTINGS)
     memory = rig.state.navigation
     x, y = memory.goal[0] + 0.5, memory.goal[1] + 0.5
     rig.step(OPEN_FIELD, speed=0.0, x=x, y=y, sample_count=2)
@@ -591,8 +597,7 @@ def test_trips_to_a_rock_end_on_new_sides_and_stop_after_rock_seek_trips():
     navigable[90:111, 80:131] = True  # 21 m wide: room on every side of the rock
     _paint(rig.state, navigable)
     _drove(rig, range(80, 131))
-    for _ in range(CONFIG.rock_seek_sightings):
-        rig.state.worldmap.add_rock(100.0, 100.0)
+    _sight(rig, 100.0, 100.0, SIGHTINGS)
     memory = rig.state.navigation
     goals = []
     for trip in range(CONFIG.rock_seek_trips + 1):
@@ -618,7 +623,7 @@ def test_no_trip_to_a_rock_seen_too_rarely_or_already_picked_up(collected):
     rig = Rig()
     if collected:
         rig.state.navigation.collected.append((92.0 + CONFIG.rock_done_radius - 0.5, 104.0))
-    _stagnate_in_swept_corridor(rig, CONFIG.rock_seek_sightings if collected else CONFIG.rock_seek_sightings - 1)
+    _stagnate_in_swept_corridor(rig, SIGHTINGS if collected else SIGHTINGS - 1)
     assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rock_trips
 
 

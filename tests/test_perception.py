@@ -21,6 +21,7 @@ from rover.perception import (
 from rover.recording import read_recording
 from rover.supporting_functions import navigable_cells
 
+MAPPING = MappingConfig()
 CONFIG = PerceptionConfig()
 
 
@@ -45,17 +46,41 @@ def test_rock_threshold_finds_the_rock(calibration_dir, name):
     assert len(perception.rocks_world) == 1
 
 
-def test_a_rock_off_the_floor_is_ranged_by_its_width():
-    """A sample on a wall's slope shows at the horizon, where its base projects beyond any range."""
-    image = np.zeros((160, 320, 3), np.uint8)
-    image[76:82, 146:152] = (200, 180, 20)  # 6 px wide, 10 px left of the centre, its base on the horizon
-    perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
-    bearing = math.atan2(159.5 - 148.5, CONFIG.focal_px)
-    distance = CONFIG.focal_px * CONFIG.rock_size / 6
+def _rock_scene(floor_under: bool) -> np.ndarray:
+    """Floor below row 110, a wall above it; an 8 px wide rock at rows 86-92, 10 px left of the centre,
+    with floor (or wall) in the rows right under it."""
+    image = np.full((160, 320, 3), (90, 75, 65), np.uint8)
+    image[110:] = (230, 215, 190)
+    if floor_under:
+        image[92:110, 140:156] = (230, 215, 190)
+    image[86:92, 144:152] = (200, 180, 20)
+    return image
+
+
+def test_a_rock_with_floor_under_it_is_ranged_by_its_base():
+    perception = Perceiver(CONFIG).perceive(_rock_scene(floor_under=True), Pose(100.0, 100.0, 0.0))
+    to_ground = image_to_ground(CONFIG)
+    forward, left = apply(to_ground, [(147.5, 91.5)])[0]
+    assert perception.rock_dist == pytest.approx(math.hypot(forward, left), rel=1e-6)
+    assert perception.rocks_world == [pytest.approx((100.0 + forward, 100.0 + left))]
+
+
+def test_a_rock_without_floor_under_it_is_ranged_by_its_width():
+    """A sample on a wall's slope, or behind something nearer: its base would project past it."""
+    perception = Perceiver(CONFIG).perceive(_rock_scene(floor_under=False), Pose(100.0, 100.0, 0.0))
+    bearing = math.atan2(159.5 - 147.5, CONFIG.focal_px)
+    distance = CONFIG.focal_px * CONFIG.rock_size / 8
     ahead, left = CONFIG.camera_forward + distance * math.cos(bearing), distance * math.sin(bearing)
     assert perception.rock_dist == pytest.approx(math.hypot(ahead, left), rel=1e-6)
-    assert perception.rock_angle == pytest.approx(math.atan2(left, ahead), rel=1e-6)
     assert perception.rocks_world == [pytest.approx((100.0 + ahead, 100.0 + left))]
+
+
+def test_rocks_at_the_horizon_or_too_narrow_to_range_are_dropped():
+    image = np.zeros((160, 320, 3), np.uint8)
+    image[76:82, 146:152] = (200, 180, 20)  # its base on the horizon: beyond any range
+    image[100:103, 200:202] = (200, 180, 20)  # 2 px wide with no floor under it: a pixel is metres
+    perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
+    assert perception.rock_dist is None and perception.rocks_world == []
 
 
 @pytest.mark.parametrize("name", ["example_grid1.jpg", "example_grid2.jpg"])
@@ -311,14 +336,31 @@ def test_map_brightness_grows_with_evidence_up_to_map_full_votes():
     assert world.image()[0, :4, 2].tolist() == [1, 128, 255, 255]
 
 
-def test_rock_sightings_merge():
+def test_rock_sightings_merge_and_count_as_located_only_from_places_apart():
     world = WorldMap(200)
-    for x, y in [(10.0, 10.0), (10.5, 10.2), (9.8, 9.9), (30.0, 30.0)]:
-        world.add_rock(x, y)
-    positions = world.rock_positions()
-    assert len(positions) == 2
-    assert positions[0] == (pytest.approx(10.1), pytest.approx(10.0333, abs=1e-3))
-    assert world.rock_positions(min_sightings=2) == [positions[0]]
+    for i, (x, y) in enumerate([(10.0, 10.0), (10.5, 10.2), (9.8, 9.9), (30.0, 30.0)]):
+        world.add_rock(x, y, (5.0 + i, 5.0))
+    assert [r.sightings for r in world.rocks] == [3, 1]
+    assert (world.rocks[0].x, world.rocks[0].y) == (pytest.approx(10.1), pytest.approx(10.0333, abs=1e-3))
+    assert world.rocks[0].baseline == pytest.approx(2.0)
+    assert world.rock_positions() == [(world.rocks[0].x, world.rocks[0].y)]  # the single sighting is not located
+    same_place = WorldMap(200)
+    for _ in range(5):
+        same_place.add_rock(20.0, 20.0, (15.0, 20.0))
+    assert same_place.rock_positions() == []  # a blob that stays put while the rover does: not yet ranged
+
+
+def test_located_rocks_need_consistent_sightings_and_a_satellite_is_not_a_second_rock():
+    world = WorldMap(200, dataclasses.replace(MAPPING, rock_max_spread=0.5))
+    for i, dx in enumerate([0.0, 0.8, -0.8, 0.8, -0.8, 0.8]):  # one cluster, its sightings scattered
+        world.add_rock(50.0 + dx, 50.0, (45.0, 45.0 + i))
+    assert world.rocks[0].sightings == 6 and world.rocks[0].spread == pytest.approx(0.718, abs=1e-3)
+    assert world.rock_positions() == []
+    for i in range(8):
+        world.add_rock(80.0, 80.0, (75.0, 75.0 + i))
+    for i in range(4):  # the same rock mis-ranged from some viewpoints, 3 m off
+        world.add_rock(83.0, 80.0, (75.0, 75.0 + i))
+    assert world.rock_positions() == [(80.0, 80.0)]
 
 
 @pytest.mark.parametrize("pitch, roll", [(0.0, 0.0), (1.4, 0.0), (358.5, 0.0), (0.0, 2.9), (2.5, 357.5), (8.0, 352.0)])

@@ -30,8 +30,9 @@ def test_replay_of_the_udacity_dataset_beats_the_reference(dataset_dir, ground_t
     assert metrics["fidelity_pct"] >= 95.0
     assert metrics["mapped_pct"] >= 19.0
     assert metrics["rocks_located"] == 1  # the one sample the recording passes, near spawn point (102.95, 96.36)
-    (x, y), = metrics["rocks"]
-    assert abs(x - 102.95) < 1.5 and abs(y - 96.36) < 1.5
+    rock, = metrics["rocks"]
+    assert abs(rock["x"] - 102.95) < 1.5 and abs(rock["y"] - 96.36) < 1.5 and rock["sightings"] >= 3
+    assert metrics["rocks_near_spawn"] is None and rock["spawn_distance"] is None  # no --spawns
     picture = cv2.imread(str(out / "worldmap.png"))
     assert picture.shape == (200, 200, 3)
     assert not (out / "mosaic.mp4").exists()
