@@ -78,7 +78,7 @@ class PerceptionConfig:
     rock_min_pixels: int = 3  # [px] smallest yellow blob counted as a rock
     rock_range: float = 10.0  # [m] rocks farther than this are ignored
     rock_size: float = 0.17  # [m] a sample's width (sim-facts §3: 0.14-0.20), to range one lying off the floor
-    rock_ground_rows: int = 3  # [px] image rows under a rock blob looked at for the floor it lies on
+    rock_ground_rows: int = 10  # [px] image rows under a rock blob looked at for the floor it lies on
     rock_ground_share: float = 0.25  # share of those pixels that must be terrain for the blob's base to range it
     rock_width_min_px: int = 4  # [px] narrowest blob ranged by its width (where its base cannot be); narrower: dropped
 

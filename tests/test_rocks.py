@@ -1,0 +1,86 @@
+"""Rocks on real recordings: ``rover replay --spawns`` and where the located rocks lie.
+
+Every real sample lies at one of the 33 spawn points (sim-facts §3), so a located rock more than
+1 m from all of them is mis-ranged or false. Uses the shared recordings (ROVER_RECORDINGS).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from rover.cli import main
+from rover.config import ConfigError
+from rover.replay import OFF_SPAWN_COLOUR, ON_SPAWN_COLOUR, SPAWN_RADIUS, load_spawns
+
+SHORT = "Chesterfun"  # 417 frames driving up to the sample at spawn point 10 (103.77, 192.69)
+
+
+@pytest.fixture(scope="module")
+def spawns_csv(unity_dir):
+    path = unity_dir / "sample_spawn_points_xz.csv"
+    if not path.exists():
+        pytest.fail(f"{path} is missing from the Unity data")
+    return path
+
+
+def _replay(recording, out, *extra) -> dict:
+    assert main(["replay", str(recording), "--out", str(out), "--no-video", *extra]) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def _mark_pixels(picture_bgr: np.ndarray, rgb) -> int:
+    return int(np.count_nonzero(np.all(picture_bgr == np.array(rgb[::-1], np.uint8), axis=2)))
+
+
+def test_replay_scores_each_located_rock_by_its_nearest_spawn_point(recordings_dir, spawns_csv, tmp_path, capsys):
+    metrics = _replay(recordings_dir / SHORT, tmp_path, "--spawns", str(spawns_csv))
+    assert metrics["rocks_located"] == metrics["rocks_near_spawn"] == 1
+    rock, = metrics["rocks"]
+    assert rock["spawn_distance"] <= SPAWN_RADIUS and rock["sightings"] >= 3
+    assert abs(rock["x"] - 103.77) < 1.0 and abs(rock["y"] - 192.69) < 1.0
+    assert "1 within 1 m of a spawn point" in capsys.readouterr().out
+    picture = cv2.imread(str(tmp_path / "worldmap.png"))
+    assert _mark_pixels(picture, ON_SPAWN_COLOUR) > 0 and _mark_pixels(picture, OFF_SPAWN_COLOUR) == 0
+
+
+def test_worldmap_marks_a_rock_that_lies_off_every_spawn_point(recordings_dir, spawns_csv, tmp_path):
+    shifted = tmp_path / "shifted.csv"  # every spawn point 5 m east: the real rock now lies off all of them
+    lines = spawns_csv.read_text().splitlines()
+    shifted.write_text("\n".join([lines[0]] + [f"{i},{float(x) + 5.0},{z}" for i, x, z in
+                                               (line.split(",") for line in lines[1:] if line)]) + "\n")
+    metrics = _replay(recordings_dir / SHORT, tmp_path, "--spawns", str(shifted))
+    assert metrics["rocks_near_spawn"] == 0 and metrics["rocks"][0]["spawn_distance"] > 4.0
+    picture = cv2.imread(str(tmp_path / "worldmap.png"))
+    assert _mark_pixels(picture, OFF_SPAWN_COLOUR) > 0
+
+
+@pytest.mark.parametrize("text, message", [("index,x,z\n1,97.4\n", "line 2"), ("index,x,z\n1,a,b\n", "line 2"),
+                                           ("index,x,z\n", "no spawn points"), ("index,x,z\n1,nan,3\n", "non-finite")])
+def test_bad_spawn_files_are_errors_naming_the_line(tmp_path, text, message):
+    path = tmp_path / "spawns.csv"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_spawns(path)
+
+
+def test_a_bad_spawn_file_exits_2(recordings_dir, tmp_path, caplog):
+    bad = tmp_path / "spawns.csv"
+    bad.write_text("index,x,z\n1,x,y\n")
+    with caplog.at_level(logging.ERROR):
+        assert main(["replay", str(recordings_dir / SHORT), "--spawns", str(bad), "--out", str(tmp_path / "o"),
+                     "--no-video"]) == 2
+    assert "spawns.csv: line 2" in caplog.text
+
+
+def test_the_tilted_recording_locates_no_ghost(recordings_dir, spawns_csv, tmp_path):
+    """mnbf9rca rolls up to 46 deg and pitches 38 deg, with mis-ranged sightings around its sample at
+    (115.73, 151.23); before the located set asked for agreeing sightings from places apart it
+    located 7 rocks there, 2 of them near a spawn point."""
+    metrics = _replay(recordings_dir / "mnbf9rca", tmp_path, "--spawns", str(spawns_csv))
+    assert metrics["rocks_located"] >= 1
+    assert all(rock["spawn_distance"] <= SPAWN_RADIUS for rock in metrics["rocks"])
