@@ -53,9 +53,9 @@ def decoded(frames):
 
 def measure(directory: Path, config, truth, spawns) -> dict:
     recording = read_recording(directory)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     result = replay(recording, config, progress=False)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     metrics = result.metrics(truth, spawns)
     pairs = list(decoded(recording.frames))
     reference = map_metrics(reference_map((image for image, _ in pairs), (frame for _, frame in pairs)), truth)
@@ -64,7 +64,7 @@ def measure(directory: Path, config, truth, spawns) -> dict:
             "reference": (reference.mapped_pct, reference.fidelity_pct),
             "rover": (metrics["mapped_pct"], metrics["fidelity_pct"]),
             "rocks": metrics["rocks_located"], "near": metrics["rocks_near_spawn"],
-            "rate": metrics["frames_used"] / seconds}
+            "rate": metrics["frames_used"] / seconds, "cpu_rate": metrics["frames_used"] / cpu_seconds}
 
 
 def table(rows: list[dict]) -> str:
@@ -99,8 +99,9 @@ def main() -> int:
     text = table(rows)
     Path(args.out).write_text(text, encoding="utf-8")
     sys.stdout.write(text)
-    rates = ", ".join(f"{row['name']} {row['rate']:.0f}" for row in rows)
-    sys.stdout.write(f"\nrover replay without video, frames/s (JPEG read + perception + map): {rates}\n")
+    rates = ", ".join(f"{row['name']} {row['rate']:.0f} ({row['cpu_rate']:.0f})" for row in rows)
+    sys.stdout.write(f"\nrover replay without video (JPEG read + perception + map), frames per wall second "
+                     f"(per CPU second of this process, steadier on a shared machine): {rates}\n")
     return 0
 
 

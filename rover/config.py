@@ -115,14 +115,18 @@ class MappingConfig:
     rock_min_baseline: float = 1.0  # [m]
     rock_max_spread: float = 1.0  # [m]
     rock_exclusion_radius: float = 5.0  # [m] of located rocks this close only the most seen counts (spawns >= 7 m apart)
-    # Weight of a frame's obstacle vote against its navigable vote. The floor darkens in the
-    # walls' shadow, so the last metre of floor reads as obstacle from every viewpoint; on the
-    # Udacity test_dataset 1.0 gives 23.3% mapped at 98.7% fidelity, 0.3 gives 26.9% at 96.6%.
-    obstacle_weight: float = 0.3
+    # Weight of a frame's obstacle vote against its navigable vote: each frame adds a cell's floor
+    # share to its navigable evidence and obstacle_weight x the rest to its obstacle evidence, so
+    # (votes alike) a cell is navigable when its floor share is >= obstacle_weight / (1 +
+    # obstacle_weight): 0.52 at 1.1, a little more than half of what was seen of it. map_bw marks a cell navigable only
+    # when the whole of it is floor, so its edge cells, partly floor, must not win on a minority.
+    # Chosen on all six real recordings together (README, "Perception on real recordings"): 0.3
+    # mapped more edge cells, at 92.3-97.4% fidelity.
+    obstacle_weight: float = 1.1
     # [m] e-folding distance of a frame's vote with the cell's distance from the rover (0: equal
-    # votes). Near ground is seen sharply; far ground is smeared across the wall's foot. On the
-    # Udacity test_dataset 0 gives 26.9% mapped at 96.6% fidelity, 3 gives 27.2% at 96.1%.
-    vote_range: float = 3.0
+    # votes). A pitch error of 1 deg moves ground seen r m away by about r^2 / 12 m (camera 0.21 m
+    # up), so near ground is placed sharply and far ground is smeared across the walls' feet.
+    vote_range: float = 1.5
 
     def __post_init__(self):
         _require(self.world_size > 0, "mapping.world_size must be positive")
@@ -132,8 +136,8 @@ class MappingConfig:
         _require(self.rock_min_baseline >= 0, "mapping.rock_min_baseline must not be negative")
         _require(self.rock_max_spread >= 0, "mapping.rock_max_spread must not be negative")
         _require(self.rock_exclusion_radius >= 0, "mapping.rock_exclusion_radius must not be negative")
-        _require(0 < self.obstacle_weight <= 9,
-                 f"mapping.obstacle_weight must be in (0, 1], got {self.obstacle_weight}")
+        _require(0 < self.obstacle_weight <= 4,
+                 f"mapping.obstacle_weight must be in (0, 4], got {self.obstacle_weight}")
 
 
 @dataclass(frozen=True)
