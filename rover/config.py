@@ -127,10 +127,18 @@ class MappingConfig:
     # votes). A pitch error of 1 deg moves ground seen r m away by about r^2 / 12 m (camera 0.21 m
     # up), so near ground is placed sharply and far ground is smeared across the walls' feet.
     vote_range: float = 1.5
+    # The same two for the evidence the decision plans paths and exploration on (decision's
+    # passable_share and min_evidence read it): a path may cross a cell partly floor, and the
+    # missions were tuned on these.
+    drive_obstacle_weight: float = 0.3
+    drive_vote_range: float = 3.0  # [m]
 
     def __post_init__(self):
         _require(self.world_size > 0, "mapping.world_size must be positive")
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
+        _require(self.drive_vote_range >= 0, "mapping.drive_vote_range must not be negative")
+        _require(0 < self.drive_obstacle_weight <= 4,
+                 f"mapping.drive_obstacle_weight must be in (0, 4], got {self.drive_obstacle_weight}")
         _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
         _require(self.rock_min_sightings >= 1, "mapping.rock_min_sightings must be at least 1")
         _require(self.rock_min_baseline >= 0, "mapping.rock_min_baseline must not be negative")
@@ -202,7 +210,7 @@ class DecisionConfig:
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
     revisit_distance: float = 15.0  # [m] nearest old ground worth revisiting when samples are missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
-    min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.vote_range) below which a cell is unexplored
+    min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.drive_vote_range) below which a cell is unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path

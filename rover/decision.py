@@ -221,9 +221,9 @@ def own_map(worldmap: WorldMap, passable_share: float = 0.5,
     cells are part wall). Known: more than ``min_evidence`` frames' worth of votes, weighted by
     nearness, so ground glimpsed only from afar (a side canyon's mouth past a wall) stays unexplored.
     """
-    votes = worldmap.votes
+    votes = worldmap.drive_evidence
     nav, obs = votes[..., 2], votes[..., 0]
-    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.certainty() > min_evidence
+    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.drive_certainty() > min_evidence
 
 
 # ---------------------------------------------------------------- the state machine

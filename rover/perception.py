@@ -462,8 +462,7 @@ class Perceiver:
             if g[2] * front <= 0:
                 continue  # at or above the horizon
             forward, left = g[0] / g[2], g[1] / g[2]
-            base_dist = math.hypot(forward, left)
-            if base_dist > cfg.rock_range:
+            if math.hypot(forward, left) > cfg.rock_range:
                 continue
             under = terrain[bottom:bottom + cfg.rock_ground_rows, left_px:left_px + width]
             ground_seen = bottom >= rows or cv2.countNonZero(under) >= cfg.rock_ground_share * under.size
@@ -499,12 +498,14 @@ class LocatedRock:
     spread: float = 0.0  # [m] RMS distance of the sightings from their mean
     baseline: float = 0.0  # [m] farthest viewpoint of a sighting from the first one
     first_view: tuple[float, float] | None = None  # [m] world (x, y) of the rover at the first sighting
-    _square_sum: float = 0.0  # [m^2] sum of the sightings' x^2 + y^2, for the spread
+    _square_sum: float = field(default=0.0, repr=False)  # [m^2] the sightings' sum of x^2 + y^2, for the spread
+
+    def __post_init__(self):
+        self._square_sum = self.sightings * (self.x * self.x + self.y * self.y)
 
     def add(self, x: float, y: float, viewpoint: tuple[float, float] | None) -> None:
+        """Merge one more sighting at world (x, y) [m], taken from ``viewpoint`` (None: unknown)."""
         n = self.sightings
-        if n == 1 and self._square_sum == 0.0:
-            self._square_sum = self.x * self.x + self.y * self.y
         self.x = (self.x * n + x) / (n + 1)
         self.y = (self.y * n + y) / (n + 1)
         self.sightings = n + 1
@@ -529,6 +530,9 @@ class WorldMap:
     navigable evidence is positive and at least its obstacle evidence; obstacle when obstacle
     evidence is larger; unknown when neither channel has evidence.
 
+    The decision plans on a second set of the same evidence, :attr:`drive_evidence`, weighed and
+    faded by its own mapping.drive_* law.
+
     The map image is redrawn only in the band of rows a frame voted in, not whole every frame
     (it is drawn for every telemetry's inset); writing through :attr:`evidence` makes the next
     image a whole redraw.
@@ -540,6 +544,7 @@ class WorldMap:
         # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
         self._planes = np.zeros((3, size, size), np.float32)
         self._evidence = self._planes.transpose(1, 2, 0)
+        self._drive_planes = np.zeros((3, size, size), np.float32)
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
         self._redraw_all = False
@@ -574,16 +579,18 @@ class WorldMap:
             seen = np.flatnonzero(total)
             share = nav[seen] / total[seen]
             cells = seen + low
-            vote = self._vote(cells, perception.origin)
-            self._planes[2].reshape(-1)[cells] += vote * share
-            self._planes[0].reshape(-1)[cells] += self.mapping.obstacle_weight * vote * (1.0 - share)
+            m = self.mapping
+            for planes, weight, scale in ((self._planes, m.obstacle_weight, m.vote_range),
+                                          (self._drive_planes, m.drive_obstacle_weight, m.drive_vote_range)):
+                vote = self._vote(cells, perception.origin, scale)
+                planes[2].reshape(-1)[cells] += vote * share
+                planes[0].reshape(-1)[cells] += weight * vote * (1.0 - share)
             self._draw(slice(low // self.size, (high - 1) // self.size + 1), rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
 
-    def _vote(self, cells: np.ndarray, origin: tuple[float, float] | None) -> np.ndarray | float:
-        """Weight of this frame's vote for each flat cell: exp(-distance / vote_range)."""
-        scale = self.mapping.vote_range
+    def _vote(self, cells: np.ndarray, origin: tuple[float, float] | None, scale: float) -> np.ndarray | float:
+        """Weight of this frame's vote for each flat cell: exp(-distance / scale)."""
         if scale <= 0 or origin is None:
             return 1.0
         dy, dx = np.divmod(cells, self.size)
@@ -592,7 +599,7 @@ class WorldMap:
 
     def add_rock(self, x: float, y: float, viewpoint: tuple[float, float] | None = None) -> None:
         """Merge a sighting [m], taken with the rover at ``viewpoint`` (world x, y [m]; None: unknown),
-        into the nearest located rock within rock_merge_radius, else add one."""
+        into the nearest rock within rock_merge_radius of its mean, else add one."""
         xi, yi = int(math.floor(x)), int(math.floor(y))
         if 0 <= xi < self.size and 0 <= yi < self.size:
             self._planes[1, yi, xi] += 1.0
@@ -638,6 +645,17 @@ class WorldMap:
     def certainty(self) -> np.ndarray:
         """(size, size) float32 frames' worth of votes per cell, each weighted by nearness as the evidence is."""
         return self._planes[2] + self._planes[0] * (1.0 / self.mapping.obstacle_weight)
+
+    @property
+    def drive_evidence(self) -> np.ndarray:
+        """(size, size, 3) float32, writable: the evidence the decision plans on, in the channels of
+        :attr:`evidence` (rock unused), votes weighed by mapping.drive_obstacle_weight and faded
+        by mapping.drive_vote_range. Not drawn: the map that is drawn and scored is :attr:`evidence`."""
+        return self._drive_planes.transpose(1, 2, 0)
+
+    def drive_certainty(self) -> np.ndarray:
+        """:meth:`certainty` of :attr:`drive_evidence`."""
+        return self._drive_planes[2] + self._drive_planes[0] * (1.0 / self.mapping.drive_obstacle_weight)
 
     def image(self) -> np.ndarray:
         """The map as uint8 (size, size, 3), row = world y, col = world x; channels obstacle, rock, navigable.

@@ -408,10 +408,10 @@ def test_never_a_pickup_unless_near_and_stopped_and_not_busy(stream):
 
 def _paint(state: RoverState, navigable: np.ndarray) -> None:
     """Write a map into the rover's own world map: navigable cells and walls around them."""
-    evidence = state.worldmap.evidence
-    evidence[...] = 0
-    evidence[..., 2][navigable] = 5.0
-    evidence[..., 0][~navigable] = 5.0
+    for evidence in (state.worldmap.evidence, state.worldmap.drive_evidence):
+        evidence[...] = 0
+        evidence[..., 2][navigable] = 5.0
+        evidence[..., 0][~navigable] = 5.0
 
 
 def _drove(rig: Rig, xs, y: float = 100.0) -> None:
@@ -436,7 +436,7 @@ def _find_nothing(rig: Rig, x: float, **fields) -> None:
 def _goto_east_end(rig: Rig) -> None:
     corridor(rig)
     _drove(rig, range(90, 112))
-    rig.state.worldmap.evidence[95:106, 126:131] = 0  # the east end is still unknown
+    rig.state.worldmap.drive_evidence[95:106, 126:131] = 0  # the east end is still unknown
     _find_nothing(rig, 100.0)
     assert rig.mode is Mode.GOTO
 
