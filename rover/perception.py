@@ -549,6 +549,7 @@ class WorldMap:
         self._navigable = np.zeros((size, size), np.uint8)
         self._redraw_all = False
         self.rocks: list[LocatedRock] = []
+        self._located: list[LocatedRock] | None = None  # located_rocks(), until the next sighting
 
     @property
     def evidence(self) -> np.ndarray:
@@ -580,22 +581,23 @@ class WorldMap:
             share = nav[seen] / total[seen]
             cells = seen + low
             m = self.mapping
+            distance = self._distance(cells, perception.origin)
             for planes, weight, scale in ((self._planes, m.obstacle_weight, m.vote_range),
                                           (self._drive_planes, m.drive_obstacle_weight, m.drive_vote_range)):
-                vote = self._vote(cells, perception.origin, scale)
+                vote = 1.0 if distance is None or scale <= 0 else np.exp(distance * (-1.0 / scale))
                 planes[2].reshape(-1)[cells] += vote * share
                 planes[0].reshape(-1)[cells] += weight * vote * (1.0 - share)
             self._draw(slice(low // self.size, (high - 1) // self.size + 1), rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
 
-    def _vote(self, cells: np.ndarray, origin: tuple[float, float] | None, scale: float) -> np.ndarray | float:
-        """Weight of this frame's vote for each flat cell: exp(-distance / scale)."""
-        if scale <= 0 or origin is None:
-            return 1.0
+    def _distance(self, cells: np.ndarray, origin: tuple[float, float] | None) -> np.ndarray | None:
+        """[m] from the rover to each flat cell's centre (None without an origin): a vote weighs
+        exp(-distance / vote_range)."""
+        if origin is None:
+            return None
         dy, dx = np.divmod(cells, self.size)
-        distance = np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
-        return np.exp(distance * (-1.0 / scale))
+        return np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
 
     def add_rock(self, x: float, y: float, viewpoint: tuple[float, float] | None = None) -> None:
         """Merge a sighting [m], taken with the rover at ``viewpoint`` (world x, y [m]; None: unknown),
@@ -604,6 +606,7 @@ class WorldMap:
         if 0 <= xi < self.size and 0 <= yi < self.size:
             self._planes[1, yi, xi] += 1.0
             self._draw(slice(yi, yi + 1))
+        self._located = None
         radius = self.mapping.rock_merge_radius
         nearest = min(self.rocks, key=lambda r: (r.x - x) ** 2 + (r.y - y) ** 2, default=None)
         if nearest is not None and (nearest.x - x) ** 2 + (nearest.y - y) ** 2 <= radius * radius:
@@ -616,6 +619,8 @@ class WorldMap:
         rock_min_baseline apart, their sightings within rock_max_spread (RMS) of their mean; and of
         those within rock_exclusion_radius of each other only the most seen (samples lie farther
         apart: the others are the same rock mis-ranged from some viewpoints)."""
+        if self._located is not None:
+            return list(self._located)
         m = self.mapping
         candidates = [r for r in self.rocks if r.sightings >= m.rock_min_sightings
                       and r.baseline >= m.rock_min_baseline and r.spread <= m.rock_max_spread]
@@ -623,7 +628,8 @@ class WorldMap:
         for rock in sorted(candidates, key=lambda r: -r.sightings):
             if all(math.hypot(rock.x - other.x, rock.y - other.y) >= m.rock_exclusion_radius for other in located):
                 located.append(rock)
-        return located
+        self._located = located
+        return list(located)
 
     def rock_positions(self) -> list[tuple[float, float]]:
         """World (x, y) [m] of the located rocks (:meth:`located_rocks`)."""
