@@ -104,6 +104,9 @@ class PerceptionConfig:
     rock_min_pixels: int = 3  # [px] smallest yellow blob counted as a rock
     rock_range: float = 10.0  # [m] rocks farther than this are ignored
     rock_size: float = 0.17  # [m] a sample's width (sim-facts §3: 0.14-0.20), to range one lying off the floor
+    rock_ground_rows: int = 10  # [px] image rows under a rock blob looked at for the floor it lies on
+    rock_ground_share: float = 0.25  # share of those pixels that must be terrain for the blob's base to range it
+    rock_width_min_px: int = 4  # [px] narrowest blob ranged by its width (where its base cannot be); narrower: dropped
 
     def __post_init__(self):
         _check_range("perception.terrain", self.terrain_low, self.terrain_high)
@@ -123,28 +126,53 @@ class PerceptionConfig:
         _require(self.rock_min_pixels >= 1, "perception.rock_min_pixels must be at least 1")
         _require(self.rock_range > 0, "perception.rock_range must be positive")
         _require(self.rock_size > 0, "perception.rock_size must be positive")
+        _require(self.rock_ground_rows >= 1, "perception.rock_ground_rows must be at least 1")
+        _require(0 <= self.rock_ground_share <= 1, "perception.rock_ground_share must be within [0, 1]")
+        _require(self.rock_width_min_px >= 1, "perception.rock_width_min_px must be at least 1")
 
 
 @dataclass(frozen=True)
 class MappingConfig:
     world_size: int = 200  # [m] the world map is world_size x world_size cells of 1 m
-    rock_merge_radius: float = 3.0  # [m] sightings this close to a located rock are one rock (spawn points are >= 7 m apart)
-    # Weight of a frame's obstacle vote against its navigable vote. The floor darkens in the
-    # walls' shadow, so the last metre of floor reads as obstacle from every viewpoint; on the
-    # Udacity test_dataset 1.0 gives 23.3% mapped at 98.7% fidelity, 0.3 gives 26.9% at 96.6%.
-    obstacle_weight: float = 0.3
+    rock_merge_radius: float = 1.5  # [m] sightings this close to a rock's mean are that rock
+    # A rock counts as located (for replay's metrics, the map and the decision's trips alike) once
+    # seen this often, from viewpoints this far apart, its sightings this close (RMS) to their mean.
+    rock_min_sightings: int = 3
+    rock_min_baseline: float = 1.0  # [m]
+    rock_max_spread: float = 1.0  # [m]
+    rock_exclusion_radius: float = 5.0  # [m] of located rocks this close only the most seen counts (spawns >= 7 m apart)
+    # Weight of a frame's obstacle vote against its navigable vote: each frame adds a cell's floor
+    # share to its navigable evidence and obstacle_weight x the rest to its obstacle evidence, so
+    # (votes alike) a cell is navigable when its floor share is >= obstacle_weight / (1 +
+    # obstacle_weight): 0.52 at 1.1, a little more than half of what was seen of it. map_bw marks a cell navigable only
+    # when the whole of it is floor, so its edge cells, partly floor, must not win on a minority.
+    # Chosen on all six real recordings together (README, "Perception on real recordings"): 0.3
+    # mapped more edge cells, at 92.3-97.4% fidelity.
+    obstacle_weight: float = 1.1
     # [m] e-folding distance of a frame's vote with the cell's distance from the rover (0: equal
-    # votes). Near ground is seen sharply; far ground is smeared across the wall's foot. On the
-    # Udacity test_dataset 0 gives 26.9% mapped at 96.6% fidelity, 3 gives 27.2% at 96.1%.
-    vote_range: float = 3.0
+    # votes). A pitch error of 1 deg moves ground seen r m away by about r^2 / 12 m (camera 0.21 m
+    # up), so near ground is placed sharply and far ground is smeared across the walls' feet.
+    vote_range: float = 1.5
+    # The same two for the evidence the decision plans paths and exploration on (decision's
+    # passable_share and min_evidence read it): a path may cross a cell partly floor, and the
+    # missions were tuned on these.
+    drive_obstacle_weight: float = 0.3
+    drive_vote_range: float = 3.0  # [m]
 
     def __post_init__(self):
         _require(0 < self.world_size <= MAX_WORLD_SIZE,
                  f"mapping.world_size must be within 1..{MAX_WORLD_SIZE}, got {self.world_size}")
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
+        _require(self.drive_vote_range >= 0, "mapping.drive_vote_range must not be negative")
+        _require(0 < self.drive_obstacle_weight <= 4,
+                 f"mapping.drive_obstacle_weight must be in (0, 4], got {self.drive_obstacle_weight}")
         _require(self.rock_merge_radius >= 0, "mapping.rock_merge_radius must not be negative")
-        _require(0 < self.obstacle_weight <= 1,
-                 f"mapping.obstacle_weight must be in (0, 1], got {self.obstacle_weight}")
+        _require(self.rock_min_sightings >= 1, "mapping.rock_min_sightings must be at least 1")
+        _require(self.rock_min_baseline >= 0, "mapping.rock_min_baseline must not be negative")
+        _require(self.rock_max_spread >= 0, "mapping.rock_max_spread must not be negative")
+        _require(self.rock_exclusion_radius >= 0, "mapping.rock_exclusion_radius must not be negative")
+        _require(0 < self.obstacle_weight <= 4,
+                 f"mapping.obstacle_weight must be in (0, 4], got {self.obstacle_weight}")
 
 
 @dataclass(frozen=True)
@@ -195,7 +223,6 @@ class DecisionConfig:
     rock_merge_radius: float = 1.5  # [m] sightings this close are the same rock
     rock_seek_radius: float = 3.0  # [m] trips to a located rock end this close to it
     rock_done_radius: float = 5.0  # [m] a located rock this close to a pickup is that sample (spawns >= 7 m apart)
-    rock_seek_sightings: int = 3  # located this often, an uncollected rock is worth a trip of its own
     rock_seek_trips: int = 3  # [trips] most trips to one located rock, each ending on another side of it
     pickup_retry: float = 1.0  # [s] wait before repeating an unanswered pickup
     pickup_backout: float = 2.0  # [s] backing straight out after a pickup, before resuming
@@ -210,7 +237,7 @@ class DecisionConfig:
     search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
     revisit_distance: float = 15.0  # [m] nearest old ground worth revisiting when samples are missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
-    min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.vote_range) below which a cell is unexplored
+    min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.drive_vote_range) below which a cell is unexplored
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
@@ -236,7 +263,7 @@ class DecisionConfig:
                     "blocked_distance", "reverse_check_time", "reverse_min_progress", "stop_turn_timeout",
                     "turn_stall_time", "reverse_throttle", "recovery_window", "rock_range", "approach_speed",
                     "approach_gain", "approach_timeout", "rock_lost_time", "rock_merge_radius", "rock_seek_radius",
-                    "rock_done_radius", "rock_seek_sightings", "rock_seek_trips", "pickup_retry", "pickup_backout",
+                    "rock_done_radius", "rock_seek_trips", "pickup_retry", "pickup_backout",
                     "stagnation_time", "frontier_retry", "wall_margin", "explore_radius", "search_radius",
                     "revisit_distance", "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius",
                     "replan_interval", "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead",

@@ -221,9 +221,9 @@ def own_map(worldmap: WorldMap, passable_share: float = 0.5,
     cells are part wall). Known: more than ``min_evidence`` frames' worth of votes, weighted by
     nearness, so ground glimpsed only from afar (a side canyon's mouth past a wall) stays unexplored.
     """
-    votes = worldmap.votes
+    votes = worldmap.drive_evidence
     nav, obs = votes[..., 2], votes[..., 0]
-    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.certainty() > min_evidence
+    return (nav > 0) & (nav >= passable_share * (nav + obs)), worldmap.drive_certainty() > min_evidence
 
 
 # ---------------------------------------------------------------- the state machine
@@ -703,7 +703,7 @@ def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool
     radius = cfg.rock_seek_radius
     passed_over = [(x, y) for x, y, until in memory.rock_ignored if until > s.now] + memory.rocks_absent
     candidates = []  # (distance [m], rock, goals of its earlier trips)
-    for rock in s.worldmap.rock_positions(cfg.rock_seek_sightings):
+    for rock in s.worldmap.rock_positions():  # the located set replay scores: a ghost gets no trip
         trip_goals = [goal for sought, goal in memory.rock_trips if math.dist(sought, rock) < radius]
         if (len(trip_goals) < cfg.rock_seek_trips
                 and all(math.dist(rock, spot) >= cfg.rock_done_radius for spot in memory.collected)
