@@ -68,7 +68,27 @@ def test_brakes_level_off_near_the_measured_deceleration_and_do_not_reverse(worl
     assert at[1.0] == pytest.approx(2.68, rel=0.1)  # sim-facts §10: 2.68 m/s^2 at brake 1
     assert at[10.0] == pytest.approx(at[1.0], rel=0.01)
     assert at[0.2] < at[1.0]
-    assert run(world, moving(world, 3.0), Control(brake=10.0), 2.0).horizontal_speed == 0.0
+    stopped = run(world, moving(world, 3.0), Control(brake=10.0), 2.0)
+    held = run(world, stopped, Control(brake=10.0), 1.0)
+    assert stopped.held and held.held and (held.x, held.z) == (stopped.x, stopped.z)  # the wheels hold it
+
+
+def test_pitch_follows_the_tyre_forces_and_speed_rebounds_after_a_stop(world):
+    """Unity pitches nose down (+) under drive, up under braking; its Speed is the centre of mass's,
+    1 m below the origin, so after the wheels stop it swings back to about -0.2 m/s (ancabilloni, hmirzaei)."""
+    driving = run(world, moving(world, 2.0), Control(throttle=1.0), 3.0)
+    assert driving.pitch == pytest.approx(1.25, abs=0.25)  # logged: +1.2-1.4 deg at throttle 1, every speed
+    capped = run(world, moving(world, 5.0), Control(throttle=1.0), 3.0)
+    assert capped.pitch > 0.9  # the cap scales the velocity, the motor still pulls (logged 1.0-1.4)
+    state, speeds, pitches = moving(world, 3.0), [], []
+    for _ in range(int(2.5 / DT)):
+        state = transition(state, Control(brake=1.0), PARAMS, world, DT)
+        speeds.append(reported_speed(state, PARAMS))
+        pitches.append(state.pitch)
+    assert min(pitches) < -1.0  # nose up while braking (logged -1.4 to -3 deg)
+    stop = next(i for i, held in enumerate(speeds) if held <= 0.0)
+    assert -0.35 < min(speeds[stop:]) < -0.08  # the rebound (logged -0.15 to -0.24 m/s)
+    assert abs(speeds[-1]) < 0.1  # and it dies away
 
 
 @pytest.mark.parametrize("speed, steer, bicycle", [(5.0, 15.0, 34.7), (4.0, -15.0, -39.0)])
@@ -155,7 +175,7 @@ def test_pitch_and_roll_follow_the_terrain(world):
     assert across.roll == pytest.approx(math.degrees(math.atan(0.1)), abs=0.05)  # right side (+x) up
 
 
-def test_acceleration_pitches_the_nose_up_and_braking_down(world):
+def test_acceleration_pitches_the_nose_down_and_braking_up(world):
     accelerating = run(world, at_rest(world), Control(throttle=1.0), 1.0)
     braking = run(world, moving(world, 4.0), Control(brake=1.0), 0.5)
-    assert accelerating.pitch < 0 < braking.pitch
+    assert braking.pitch < 0 < accelerating.pitch  # Unity's pitch: + nose down

@@ -53,8 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from rover.recording import read_recording
-from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, reported_speed,
-                                settle, transition)
+from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, origin_speed,
+                                reported_speed, settle, transition)
 from rover.sim.world import World, flat_world
 
 log = logging.getLogger(__name__)
@@ -236,18 +236,31 @@ def open_floor() -> World:
     return flat_world(wall_margin=0.5)
 
 
-def logged_state(log: Log, m: int, turning: bool, params: SimParams, world: World) -> BodyState:
+def pitch_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
+    """[deg/s] the logged pitch's rate at row m: the central difference over its neighbours, or a
+    one-sided one at either end of the log."""
+    before, after = max(m - 1, 0), min(m + 1, len(log) - 1)
+    seconds = (steps[after] - steps[before]) * params.physics_dt
+    return float((log.pitch[after] - log.pitch[before]) / seconds) if seconds > 0 else 0.0
+
+
+def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World) -> BodyState:
+    """The body at row m: the logged pose and (centre of mass) speed; the suspension's pitch is the logged
+    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still."""
     heading = math.radians(log.yaw[m])
-    state = BodyState(x=float(log.x[m]), z=float(log.z[m]), yaw=float(log.yaw[m]),
-                      vx=float(log.speed[m] * math.cos(heading)), vz=float(log.speed[m] * math.sin(heading)),
-                      turning_in_place=bool(turning))
-    return settle(state, params, world)
+    rate = pitch_rate(log, m, steps, params)
+    speed = float(log.speed[m])
+    state = settle(BodyState(x=float(log.x[m]), z=float(log.z[m]), yaw=float(log.yaw[m]),
+                             vx=speed * math.cos(heading), vz=speed * math.sin(heading),
+                             turning_in_place=bool(turning)), params, world)
+    held = not turning and log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed
+    return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held)
 
 
 def rollout(log: Log, start: int, end: int, steps: np.ndarray, turning: bool, params: SimParams,
             world: World) -> BodyState:
     """Run rows start..end-1's commands from the logged state at ``start`` to frame ``end``'s step."""
-    state = logged_state(log, start, turning, params, world)
+    state = logged_state(log, start, steps, turning, params, world)
     for m in range(start, end):
         control = Control(throttle=float(log.throttle[m]), brake=float(log.brake[m]),
                           steer=float(np.clip(log.steer[m], -params.max_steer, params.max_steer)))

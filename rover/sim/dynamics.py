@@ -69,8 +69,28 @@ class SimParams:
     body_front: float = 0.535  # [m] [E] footprint incl. wheels, ahead of the origin
     body_rear: float = 0.485  # [m] [E] footprint behind the origin
     body_half_width: float = 0.425  # [m] [E] half of the ~0.85 m footprint width
-    accel_pitch: float = 0.3  # [deg per m/s^2] [E] nose-up per unit forward acceleration
-    accel_pitch_lag: float = 0.2  # [s] [E] time constant of that pitch
+    # The body pitches on its suspension as a damped spring towards an equilibrium set by the tyre forces
+    # (+ nose down, Unity's sign): nose down under drive, up under braking and drag. Logged pitch on flat
+    # floor at throttle 1 is +1.2-1.4 deg at every speed, even at the 5 m/s cap where the net acceleration is
+    # 0, so the motor's share (throttle x accel_per_throttle) and the resisting share (drag, brakes,
+    # cornering; net of the motor) have their own gains. Gains, natural frequency and damping were fitted
+    # together on all recordings' 1 s windows, the logged pitch run forward from the logged pitch and pitch
+    # rate under the logged commands (grid search; mean |pitch error| 0.34 deg for a held pitch, 0.22 fitted).
+    pitch_per_drive: float = 1.5  # [deg per m/s^2] [E] equilibrium pitch per motor acceleration
+    pitch_per_resistance: float = 0.8  # [deg per m/s^2] [E] ... per resisting acceleration (brake 1: -2 deg)
+    pitch_frequency: float = 1.0  # [Hz] [E] undamped natural frequency of the pitch spring
+    pitch_damping: float = 0.5  # [E] damping ratio of the pitch spring
+    # Awake moves the rigidbody's centre of mass to local (0, -1, 0) (sim-facts §2), and Speed is the
+    # rigidbody's (centre of mass) velocity u, on which the drive laws were fitted. The origin, at the wheels,
+    # moves at u + 1 m x the pitch rate [rad/s, + nose down] (the recordings' positions confirm it): while
+    # braking it runs slower than u, and once it stops the wheels hold it while the centre of mass swings
+    # on, so Speed rebounds to about -0.2 m/s and oscillates with the pitch (u = -1 m x rate).
+    com_below_origin: float = 1.0  # [m] [C]
+    # [m/s] [E] with throttle 0 the tyres hold the origin once its speed falls below this (a 2-frame brake
+    # pulse at 0.8 m/s stops hmirzaei's origin for good, brake released); throttle releases it.
+    hold_speed: float = 0.05
+    held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
+    held_pitch_damping: float = 0.12  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg)
     near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
     near_sample_radius: float = 0.58  # [m] [E] horizontal reach of the capsule test incl. rock radius
     pickup_phases: tuple[float, ...] = (1.0, 1.5, 1.5, 1.5, 1.5, 3.0)  # [s] the coroutine's waits
@@ -117,7 +137,9 @@ class BodyState:
     vz: float = 0.0  # [m/s]
     elevation: float = 0.0  # [m] origin height
     terrain_pitch: float = 0.0  # [deg] + nose down
-    accel_pitch: float = 0.0  # [deg] + nose down, from acceleration/braking
+    accel_pitch: float = 0.0  # [deg] + nose down, the suspension's pitch under the tyre forces
+    accel_pitch_rate: float = 0.0  # [deg/s] its rate
+    held: bool = False  # the tyres hold the origin still (the centre of mass swings about it)
     roll: float = 0.0  # [deg] + right side up
     turning_in_place: bool = False
     kinematic: bool = False  # frozen by a pickup or a fixed turn
@@ -135,13 +157,27 @@ class BodyState:
 
 
 def reported_speed(state: BodyState, params: SimParams) -> float:
-    """Speed as telemetry shows it: |v|, 0 below the threshold, negative when moving backwards."""
+    """Speed as telemetry shows it: the centre of mass's |v|, 0 below the threshold, negative when it
+    moves backwards."""
     speed = state.horizontal_speed
     if speed < params.speed_report_threshold:
         return 0.0
     yaw = math.radians(state.yaw)
     forward = state.vx * math.cos(yaw) + state.vz * math.sin(yaw)
     return -speed if forward < 0 else speed
+
+
+def pitch_step(pitch: float, rate: float, target: float, frequency: float, damping: float,
+               dt: float) -> tuple[float, float]:
+    """(pitch [deg], rate [deg/s]) after ``dt`` of a damped spring towards ``target`` (semi-implicit Euler)."""
+    omega = 2.0 * math.pi * frequency
+    rate += (omega * omega * (target - pitch) - 2.0 * damping * omega * rate) * dt
+    return pitch + rate * dt, rate
+
+
+def origin_speed(centre_speed: float, pitch_rate: float, params: SimParams) -> float:
+    """[m/s] the origin's forward speed from the centre of mass's and the pitch rate [deg/s]."""
+    return centre_speed + params.com_below_origin * math.radians(pitch_rate)
 
 
 def brake_deceleration(brake: float, params: SimParams) -> float:
@@ -333,27 +369,47 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     if control.motor_input or s == 0.0:
         turning = False
     yaw = state.yaw
+    held = False
     if turning:
         scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
         vx, vz = state.vx * scale, state.vz * scale
         yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
-        long_accel = 0.0
+        accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, 0.0, params.pitch_frequency,
+                                             params.pitch_damping, dt)
+        x, z = state.x + vx * dt, state.z + vz * dt
     else:
         heading = math.radians(yaw)
-        v = state.vx * math.cos(heading) + state.vz * math.sin(heading)
-        new_v = longitudinal_speed(v, control, params, dt)
-        cap = params.max_forward_speed if control.throttle >= 0 else params.max_reverse_speed
-        new_v = max(-cap, min(cap, new_v))
-        long_accel = (new_v - v) / dt
-        yaw = (yaw + params.steer_yaw_ratio * bicycle_yaw_rate(new_v, control, params) * dt) % 360.0
+        c, sn = math.cos(heading), math.sin(heading)
+        v = state.vx * c + state.vz * sn
+        held = control.throttle == 0.0 and (state.held or abs(origin_speed(v, state.accel_pitch_rate, params))
+                                             < params.hold_speed)
+        if held:
+            accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, 0.0,
+                                                 params.held_pitch_frequency, params.held_pitch_damping, dt)
+            new_v, forward = -params.com_below_origin * math.radians(pitch_rate), 0.0
+        else:
+            new_v = longitudinal_speed(v, control, params, dt)
+            per_throttle = (params.drive_accel_per_throttle if control.throttle >= 0
+                            else params.reverse_accel_per_throttle)
+            drive = control.throttle * per_throttle if control.motor_input else 0.0
+            resistance = (new_v - v) / dt - drive  # the cap below scales the velocity, not the tyre forces
+            cap = params.max_forward_speed if control.throttle >= 0 else params.max_reverse_speed
+            new_v = max(-cap, min(cap, new_v))
+            target = params.pitch_per_drive * drive + params.pitch_per_resistance * resistance
+            accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, target,
+                                                 params.pitch_frequency, params.pitch_damping, dt)
+            forward = origin_speed(new_v, pitch_rate, params)
+            stops = abs(forward) < params.hold_speed or forward * v <= 0.0 or new_v * v <= 0.0
+            if control.brake > 0.0 and control.throttle == 0.0 and stops:  # the brakes stop the wheels: held
+                held, new_v, forward = True, -params.com_below_origin * math.radians(pitch_rate), 0.0
+        yaw = (yaw + params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params) * dt) % 360.0
         heading = math.radians(yaw)
-        vx, vz = new_v * math.cos(heading), new_v * math.sin(heading)
-    x, z = state.x + vx * dt, state.z + vz * dt
+        c, sn = math.cos(heading), math.sin(heading)
+        vx, vz = new_v * c, new_v * sn
+        x, z = state.x + forward * c * dt, state.z + forward * sn * dt
     contact = False
     if world.clearance_at(x, z) <= reach(params):
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
-    lag = min(dt / params.accel_pitch_lag, 1.0)
-    accel_pitch = state.accel_pitch + (-params.accel_pitch * long_accel - state.accel_pitch) * lag
-    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning,
-                    accel_pitch=accel_pitch, contact=contact)
+    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held,
+                    accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate, contact=contact)
     return settle(moved, params, world)
