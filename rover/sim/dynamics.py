@@ -35,10 +35,13 @@ class SimParams:
     drive_drag_per_speed: float = 0.068  # [1/s]
     reverse_accel_per_throttle: float = 0.75  # [m/s^2] throttle < 0: per-recording fits 0.63-0.95
     coast_drag_per_speed: float = 0.058  # [1/s] throttle = brake = 0: a = -0.058 v; fits 0.056-0.072
-    # Brakes add min(gain * brake, limit) [m/s^2]: the gain minimised the 1 s braking rollout errors on all
-    # recordings (3.4, what 4 x 100 N m of torque would give, left light braking too weak); the limit puts
-    # the deceleration at brake 1, drag included, within 10% of ancabilloni's 2.94 and rimoune's 2.48.
-    brake_gain: float = 6.0  # [m/s^2 per unit brake]
+    # Brakes add min(gain * brake, limit) [m/s^2] to the centre of mass's deceleration while the wheels roll.
+    # The limit puts the deceleration at brake 1, drag included, within 10% of ancabilloni's 2.94 and
+    # rimoune's 2.48. The gain, with brake_hold_speed, minimised the 1 s braking rollout errors on all
+    # recordings together (gain 3.6, 4.5, 6 x hold 0.05, 0.3, 0.4, 0.5, 0.8 m/s tried; 4.5 and 0.5 gave the
+    # smallest worst-recording p90); frame to frame the recordings show 0.85-0.97 m/s^2 at brake 0.15-0.25
+    # and 1.8-2.0 at brake 0.5 on the centre of mass (4 x 100 N m of brake torque would give 3.6 per unit).
+    brake_gain: float = 4.5  # [m/s^2 per unit brake]
     brake_limit: float = 2.5  # [m/s^2]
     # Steering at speed turns less than the kinematic bicycle: observed / model 0.82-0.97 frame to frame
     # by recording and speed band; over 1 s rollouts 0.96 gave the smallest worst-recording yaw error
@@ -89,6 +92,9 @@ class SimParams:
     # [m/s] [E] with throttle 0 the tyres hold the origin once its speed falls below this (a 2-frame brake
     # pulse at 0.8 m/s stops hmirzaei's origin for good, brake released); throttle releases it.
     hold_speed: float = 0.05
+    # [m/s] [E] with the brakes on, the wheels lock once the origin is slower than this: below 1 m/s the
+    # recordings' origins (from their positions) decelerate at 1.3-5.7 m/s^2 at any brake, above it at 0.5-3
+    brake_hold_speed: float = 0.5
     held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
     held_pitch_damping: float = 0.12  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg)
     near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
@@ -399,7 +405,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
             accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, target,
                                                  params.pitch_frequency, params.pitch_damping, dt)
             forward = origin_speed(new_v, pitch_rate, params)
-            stops = abs(forward) < params.hold_speed or forward * v <= 0.0 or new_v * v <= 0.0
+            stops = abs(forward) < params.brake_hold_speed or forward * v <= 0.0 or new_v * v <= 0.0
             if control.brake > 0.0 and control.throttle == 0.0 and stops:  # the brakes stop the wheels: held
                 held, new_v, forward = True, -params.com_below_origin * math.radians(pitch_rate), 0.0
         yaw = (yaw + params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params) * dt) % 360.0
