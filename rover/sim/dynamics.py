@@ -76,9 +76,11 @@ class SimParams:
     # (+ nose down, Unity's sign): nose down under drive, up under braking and drag. Logged pitch on flat
     # floor at throttle 1 is +1.2-1.4 deg at every speed, even at the 5 m/s cap where the net acceleration is
     # 0, so the motor's share (throttle x accel_per_throttle) and the resisting share (drag, brakes,
-    # cornering; net of the motor) have their own gains. Gains, natural frequency and damping were fitted
-    # together on all recordings' 1 s windows, the logged pitch run forward from the logged pitch and pitch
-    # rate under the logged commands (grid search; mean |pitch error| 0.34 deg for a held pitch, 0.22 fitted).
+    # cornering; net of the motor) have their own gains. Gains, natural frequency and damping come from a
+    # grid search on all recordings' 1 s windows together, the pitch run forward from the logged pitch and
+    # pitch rate under the logged commands and scored against the logged pitch of every frame: mean error
+    # 0.34 deg holding the pitch; 0.18 at 0.6 Hz over all windows, 0.22 at 1.0 Hz, which fits the braking
+    # windows best (0.375 deg); the braking speed errors differ by < 0.02 m/s between the two.
     pitch_per_drive: float = 1.5  # [deg per m/s^2] [E] equilibrium pitch per motor acceleration
     pitch_per_resistance: float = 0.8  # [deg per m/s^2] [E] ... per resisting acceleration (brake 1: -2 deg)
     pitch_frequency: float = 1.0  # [Hz] [E] undamped natural frequency of the pitch spring
