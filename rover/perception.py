@@ -441,10 +441,12 @@ class Perceiver:
         row, centroid column) projects onto the ground where it lies. Where it is not (the blob sits
         on a wall, or something nearer hides its foot), the base would project past the rock, and
         the blob's width (``rock_size`` across that many pixels) ranges it instead; one narrower than
-        rock_width_min_px is dropped, as a pixel's error there is a metre's. A blob whose base lies
-        beyond rock_range on the ground, or above the horizon, is dropped too: the rock can only be
-        farther than where its lowest pixel meets the ground. A base more than twice as far as the
-        width says is a sample above the floor, ranged by its width. ``rock`` and ``terrain`` are
+        rock_width_min_px is dropped, as a pixel's error there is a metre's. A blob above the horizon
+        is dropped. One whose base lies beyond rock_range on the ground is not mapped (the rock can
+        only be farther than where its lowest pixel meets the ground), but its width still ranges it
+        as a target to drive towards (rock_dist / rock_angle), so the rover closes in until its foot
+        is in range: a sample on a wall's slope far off is seen no other way. A base more than twice
+        as far as the width says is a sample above the floor, ranged by its width. ``rock`` and ``terrain`` are
         masks of the image rows from ``first_row`` down."""
         cfg = self.config
         count, _, stats, centroids = cv2.connectedComponentsWithStats(rock, connectivity=8)
@@ -462,12 +464,11 @@ class Perceiver:
             if g[2] * front <= 0:
                 continue  # at or above the horizon
             forward, left = g[0] / g[2], g[1] / g[2]
-            if math.hypot(forward, left) > cfg.rock_range:
-                continue
+            base_in_range = math.hypot(forward, left) <= cfg.rock_range
             under = terrain[bottom:bottom + cfg.rock_ground_rows, left_px:left_px + width]
             ground_seen = bottom >= rows or cv2.countNonZero(under) >= cfg.rock_ground_share * under.size
             by_size = cfg.focal_px * cfg.rock_size / width
-            if not ground_seen or math.hypot(forward - cfg.camera_forward, left) > 2.0 * by_size:
+            if not base_in_range or not ground_seen or math.hypot(forward - cfg.camera_forward, left) > 2.0 * by_size:
                 if width < cfg.rock_width_min_px:
                     continue
                 bearing = math.atan2((IMAGE_WIDTH - 1) / 2 - u, cfg.focal_px)
@@ -476,8 +477,9 @@ class Perceiver:
             dist, angle = to_polar(np.float64(forward), np.float64(left))
             if dist > cfg.rock_range:
                 continue
-            wx, wy = rover_to_world(forward, left, pose)
-            perception.rocks_world.append((float(wx), float(wy)))
+            if base_in_range:
+                wx, wy = rover_to_world(forward, left, pose)
+                perception.rocks_world.append((float(wx), float(wy)))
             if best is None or dist < best[0]:
                 best = (float(dist), float(angle))
         if best is not None:

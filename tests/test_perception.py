@@ -75,12 +75,21 @@ def test_a_rock_without_floor_under_it_is_ranged_by_its_width():
     assert perception.rocks_world == [pytest.approx((100.0 + ahead, 100.0 + left))]
 
 
-def test_rocks_at_the_horizon_or_too_narrow_to_range_are_dropped():
+def test_a_rock_too_narrow_to_range_is_dropped():
     image = np.zeros((160, 320, 3), np.uint8)
-    image[76:82, 146:152] = (200, 180, 20)  # its base on the horizon: beyond any range
     image[100:103, 200:202] = (200, 180, 20)  # 2 px wide with no floor under it: a pixel is metres
     perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
     assert perception.rock_dist is None and perception.rocks_world == []
+
+
+def test_a_rock_whose_base_lies_beyond_range_is_a_target_but_not_mapped():
+    image = np.zeros((160, 320, 3), np.uint8)
+    image[76:82, 157:163] = (200, 180, 20)  # its base near the horizon, beyond rock_range on the ground
+    perception = Perceiver(CONFIG).perceive(image, Pose(100.0, 100.0, 0.0))
+    assert perception.rocks_world == []
+    by_width = CONFIG.camera_forward + CONFIG.focal_px * CONFIG.rock_size / 6
+    assert perception.rock_dist == pytest.approx(by_width, abs=0.05)
+    assert abs(perception.rock_angle) < 1.0
 
 
 @pytest.mark.parametrize("name", ["example_grid1.jpg", "example_grid2.jpg"])
