@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import base64
 import collections
-import functools
 import json
 import logging
 import math
@@ -77,7 +76,10 @@ class MissionOptions:
 def build_world(options: MissionOptions) -> World:
     """The Unity world when its files are given, else the generated world for ``world_seed``.
 
-    Worlds are cached (the last two), so a tuning sweep over seeds or configs builds each once.
+    The last world is kept, so a sweep over seeds or configs on one world (``rover bench`` runs
+    its matrix world by world) builds it once. It is dropped before another is built: a world's
+    build holds ~260 MB of temporaries, and two cached worlds on top of that took a bench worker
+    past 400 MB.
     """
     paths = (options.map_path, options.heights_path, options.spawns_path)
     if any(paths):
@@ -86,13 +88,20 @@ def build_world(options: MissionOptions) -> World:
         for flag, path in zip(("--map", "--heights", "--spawns"), paths):
             if not Path(path).is_file():
                 raise ConfigError(f"{flag}: {path} not found")
-        return _cached_world(None, *(str(Path(p).resolve()) for p in paths))
-    return _cached_world(options.world_seed, None, None, None)
+        key = (None, *(str(Path(p).resolve()) for p in paths))
+    else:
+        key = (options.world_seed, None, None, None)
+    if key not in _last_world:
+        _last_world.clear()
+        _last_world[key] = _build_world(*key)
+    return _last_world[key]
 
 
-@functools.lru_cache(maxsize=2)
-def _cached_world(world_seed: int | None, map_path: str | None, heights_path: str | None,
-                  spawns_path: str | None) -> World:
+_last_world: dict[tuple, World] = {}  # at most one entry: the world build_world returned last
+
+
+def _build_world(world_seed: int | None, map_path: str | None, heights_path: str | None,
+                 spawns_path: str | None) -> World:
     if map_path is not None:
         return unity_world(map_path, heights_path, spawns_path)
     return generate_world(world_seed)
