@@ -91,8 +91,8 @@ class SearchAndSampleReturnEnv(gym.Env):
         self.render_mode = render_mode
         self.sim = RoverSim(self.world, frame_dt=frame_dt, encode_camera=False)  # the env reads frames, not JPEGs
         self.perceiver = Perceiver(self.config.perception, self.config.mapping)
-        self.truth = self.world.ground_truth > 0
-        self.truth_cells = max(int(np.count_nonzero(self.truth)), 1)
+        self.truth = np.where(self.world.ground_truth > 0, 255, 0).astype(np.uint8)
+        self.truth_cells = max(cv2.countNonZero(self.truth), 1)
         self.telemetry_high = _TELEMETRY_HIGH.copy()
         self.telemetry_high[TELEMETRY_FIELDS.index("time")] = max_time + 1.0
         self.observation_space = spaces.Dict({
@@ -153,9 +153,9 @@ class SearchAndSampleReturnEnv(gym.Env):
         body = self.sim.body
         self.worldmap.add(self.perceiver.perceive(frame, Pose(body.x, body.z, body.yaw % 360.0,
                                                               body.pitch % 360.0, body.roll % 360.0)))
-        navigable = self.worldmap.navigable_mask()
-        self.good_cells = int(np.count_nonzero(navigable & self.truth))
-        self.bad_cells = int(np.count_nonzero(navigable)) - self.good_cells
+        _, navigable = self.worldmap.image_with_navigable()  # kept up to date by add(): no whole-map compare
+        self.good_cells = cv2.countNonZero(cv2.bitwise_and(navigable, self.truth))
+        self.bad_cells = cv2.countNonZero(navigable) - self.good_cells
 
     def _collected(self) -> int:
         return sum(sample.stage == "collected" for sample in self.sim.samples)
