@@ -399,6 +399,7 @@ def generate_world(world_seed: int = 0, params: WorldParams = WorldParams()) -> 
     heights = np.where(floor, 0.0, np.minimum(outside * np.clip(steepness, 1.0, None), 25.0)
                        + np.clip(outside, 0, 1) * wall_noise).astype(np.float32)
     heights = np.maximum(heights, 0.0)
+    del outside, steepness, wall_noise  # whole-grid temporaries: a bench worker's peak is this build
     boulders = np.zeros((n, n), bool)
     placed = 0
     for _ in range(400):
@@ -421,6 +422,7 @@ def generate_world(world_seed: int = 0, params: WorldParams = WorldParams()) -> 
         boulders |= mask > 0
         placed += 1
     boulders &= floor
+    del inside
     heights = np.maximum(heights, _boulder_relief(boulders, params, rng).astype(np.float32))
     drivable = floor & ~boulders
     per_metre = int(round(1.0 / res))
