@@ -446,8 +446,8 @@ class Perceiver:
         only be farther than where its lowest pixel meets the ground), but its width still ranges it
         as a target to drive towards (rock_dist / rock_angle), so the rover closes in until its foot
         is in range: a sample on a wall's slope far off is seen no other way. A base more than twice
-        as far as the width says is a sample above the floor, ranged by its width. ``rock`` and ``terrain`` are
-        masks of the image rows from ``first_row`` down."""
+        as far as the width says is a sample above the floor, ranged by its width. ``rock`` and
+        ``terrain`` are masks of the image rows from ``first_row`` down."""
         cfg = self.config
         count, _, stats, centroids = cv2.connectedComponentsWithStats(rock, connectivity=8)
         # The homography's w changes sign at the horizon; the image's bottom centre is ground in front.

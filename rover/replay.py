@@ -180,20 +180,19 @@ class ReplayVideo:
             return
         self.next_time = (int(elapsed / FRAME_INTERVAL) + 1) * FRAME_INTERVAL
         pose = Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)
-        worldmap = result.worldmap
-        picture = crop_view(map_overlay(worldmap.image(), self.ground_truth), self.view)
+        map_image, rocks = result.worldmap.image(), result.worldmap.rock_positions()
+        picture = crop_view(map_overlay(map_image, self.ground_truth), self.view)
         picture = cv2.resize(picture, (2 * IMAGE_HEIGHT, 2 * IMAGE_HEIGHT), interpolation=cv2.INTER_NEAREST)
-        draw_map_layers(picture, self.view, trail=self.trail, rocks=worldmap.rock_positions(),
-                        rover=(frame.x, frame.y, frame.yaw))
+        draw_map_layers(picture, self.view, trail=self.trail, rocks=rocks, rover=(frame.x, frame.y, frame.yaw))
         lines = [(f"{elapsed:6.1f} s of recording   video {SPEEDUP:g}x", (255, 255, 255)),
                  f"row {frame.row}   frames used {result.frames_used}, on the map {result.frames_mapped}",
                  f"x {frame.x:.1f}  y {frame.y:.1f}  yaw {frame.yaw:.0f}  pitch {frame.pitch:.1f}  "
                  f"roll {frame.roll:.1f}",
                  f"speed {frame.speed:.2f} m/s   throttle {frame.throttle:.2f}   brake {frame.brake:.2f}",
                  f"steer {frame.steering_angle:+.1f} deg",
-                 f"rocks located {len(worldmap.rock_positions())}"]
+                 f"rocks located {len(rocks)}"]
         if self.ground_truth is not None:
-            metrics = map_metrics(worldmap.image(), self.ground_truth)
+            metrics = map_metrics(map_image, self.ground_truth)
             lines.append(f"mapped {metrics.mapped_pct:.1f} %   fidelity {metrics.fidelity_pct:.1f} %")
         lines += ["", ("map: navigable blue, obstacle red, ground truth green", (170, 170, 170)),
                   ("trail grey, rocks yellow, rover white", (170, 170, 170))]

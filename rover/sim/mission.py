@@ -78,7 +78,7 @@ def build_world(options: MissionOptions) -> World:
 
     The last world is kept, so a sweep over seeds or configs on one world (``rover bench`` runs
     its matrix world by world) builds it once. It is dropped before another is built: a world's
-    build holds ~260 MB of temporaries, and two cached worlds on top of that took a bench worker
+    build holds ~200 MB of temporaries, and two cached worlds on top of that took a bench worker
     past 400 MB.
     """
     paths = (options.map_path, options.heights_path, options.spawns_path)
