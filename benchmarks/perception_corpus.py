@@ -27,7 +27,8 @@ from tqdm import tqdm
 
 from rover.config import load_config
 from rover.recording import read_recording
-from rover.replay import SPAWN_RADIUS, load_ground_truth, load_spawns, read_frame, replay
+from rover.replay import SPAWN_RADIUS, read_frame, replay
+from rover.supporting_functions import load_ground_truth, load_spawn_points
 from rover.supporting_functions import map_metrics
 
 REPO = Path(__file__).resolve().parent.parent
@@ -93,7 +94,7 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING)
     config = load_config(args.config)
     truth = load_ground_truth(args.ground_truth, config.mapping.world_size)
-    spawns = load_spawns(args.spawns)
+    spawns = load_spawn_points(args.spawns)
     directories = [Path(p) for p in args.recordings] or default_recordings()
     rows = [measure(d, config, truth, spawns) for d in tqdm(directories, desc="recordings", file=sys.stderr)]
     text = table(rows)

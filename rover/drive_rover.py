@@ -18,7 +18,6 @@ import signal
 import threading
 import warnings
 from datetime import datetime
-from pathlib import Path
 from typing import Callable
 
 import cv2
@@ -46,6 +45,7 @@ from rover.server_guard import (  # noqa: E402
 from rover.sio_compat import (  # noqa: E402
     BadPacketLog, LegacyServer, OrjsonCodec, use_fast_websocket_reads, use_fast_websocket_unmasking,
 )
+from rover.supporting_functions import load_ground_truth  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     port = args.port if args.port is not None else config.server.port
     if not 0 <= port < 65536:
         raise ConfigError(f"--port: {port} is not a TCP port")
-    ground_truth = load_ground_truth(args.ground_truth, config.mapping.world_size) if args.ground_truth else None
+    ground_truth = (load_ground_truth(args.ground_truth, config.mapping.world_size, option="--ground-truth")
+                    if args.ground_truth else None)
     recorder = None
     if args.record:
         try:
@@ -103,21 +104,6 @@ def run(args: argparse.Namespace) -> int:
             recorder.close()
         log.info("stopped after %d frames", server.controller.state.frames)
     return 0
-
-
-def load_ground_truth(path: str | Path, world_size: int) -> np.ndarray:
-    """Ground-truth navigable mask (row = world y, col = world x) from a greyscale/colour image."""
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"--ground-truth: cannot read {path}: {exc.strerror or exc}") from None
-    image = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise ConfigError(f"--ground-truth: {path} is not a readable image")
-    if image.shape != (world_size, world_size):
-        raise ConfigError(f"--ground-truth: {path} is {image.shape[1]}x{image.shape[0]}, "
-                          f"expected {world_size}x{world_size} (mapping.world_size)")
-    return image > 0
 
 
 class StopRequest:

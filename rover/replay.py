@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -27,7 +26,7 @@ from rover.config import Config, ConfigError, load_config
 from rover.perception import IMAGE_HEIGHT, IMAGE_WIDTH, Perceiver, Pose, WorldMap
 from rover.protocol import decode_jpeg
 from rover.recording import Recording, RecordingError, SkippedRow, read_recording
-from rover.supporting_functions import map_metrics, map_overlay
+from rover.supporting_functions import load_ground_truth, load_spawn_points, map_metrics, map_overlay
 from rover.video import FRAME_INTERVAL, SPEEDUP, VideoWriter, crop_view, draw_map_layers, label, map_view, text_panel
 
 log = logging.getLogger(__name__)
@@ -66,40 +65,6 @@ class ReplayResult:
                        "spawn_distance": None if d is None else round(d, 2)} for r, d in zip(rocks, distances)],
             "skipped": [{"row": s.row, "reason": s.reason} for s in sorted(self.skipped, key=lambda s: s.row)],
         }
-
-
-def load_ground_truth(path: str | Path, size: int) -> np.ndarray:
-    """map_bw.png as a (size, size) uint8 mask, row = world y; ConfigError naming the file otherwise."""
-    truth = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if truth is None:
-        raise ConfigError(f"{path}: ground truth is not a readable image")
-    if truth.shape != (size, size):
-        raise ConfigError(f"{path}: ground truth is {truth.shape[1]}x{truth.shape[0]}, expected {size}x{size}")
-    return truth
-
-
-def load_spawns(path: str | Path) -> np.ndarray:
-    """The sample spawn points (sample_spawn_points_xz.csv: header, then index, x, z per row) as an
-    (n, 2) float array of world (x, y) [m]; ConfigError naming the file and row otherwise."""
-    try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the spawn points: {exc}") from None
-    points = []
-    for number, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        fields = line.split(",")
-        try:
-            x, y = float(fields[1]), float(fields[2])
-        except (IndexError, ValueError):
-            raise ConfigError(f"{path}: line {number} is not 'index,x,z': {line[:60]!r}") from None
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise ConfigError(f"{path}: line {number} has a non-finite coordinate")
-        points.append((x, y))
-    if not points:
-        raise ConfigError(f"{path}: no spawn points (expected a header line, then 'index,x,z' rows)")
-    return np.array(points, float)
 
 
 def spawn_distance(x: float, y: float, spawns: np.ndarray) -> float:
@@ -242,8 +207,8 @@ def run(args: argparse.Namespace) -> int:
     except RecordingError as exc:
         log.error("%s", exc)
         return 2
-    truth = load_ground_truth(args.ground_truth, config.mapping.world_size) if args.ground_truth else None
-    spawns = load_spawns(args.spawns) if args.spawns else None
+    truth = load_ground_truth(args.ground_truth, config.mapping.world_size, option="--ground-truth") if args.ground_truth else None
+    spawns = load_spawn_points(args.spawns) if args.spawns else None
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

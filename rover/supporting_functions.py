@@ -18,12 +18,15 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
 import pybase64
 import simplejpeg
+
+from rover.config import ConfigError
 
 LOCATED_RADIUS = 3.0  # [m] a detection this close to a sample locates it (strictly closer, as the starter)
 _FONT = cv2.FONT_HERSHEY_COMPLEX
@@ -34,6 +37,49 @@ _LINE_HEIGHT, _LINE_BASELINE = 15, 10  # [px] text line pitch and baseline withi
 class MapMetrics:
     mapped_pct: float  # share of ground-truth navigable cells the map calls navigable
     fidelity_pct: float  # share of the map's navigable cells that are truly navigable
+
+
+def load_ground_truth(path: str | Path, size: int = 200, option: str = "") -> np.ndarray:
+    """A ground-truth map (map_bw.png: any image, a cell navigable where its grey level is not 0) as a
+    (size, size) uint8 0/255 mask, row = world y; ConfigError naming ``option`` (the CLI's) and the file.
+
+    Read as bytes, so paths OpenCV's own reader mishandles (non-ASCII on Windows) load too.
+    """
+    where = f"{option}: {path}" if option else str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read the ground truth: {exc.strerror or exc}") from None
+    image = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise ConfigError(f"{where}: the ground truth is not a readable image")
+    if image.shape != (size, size):
+        raise ConfigError(f"{where}: the ground truth is {image.shape[1]}x{image.shape[0]}, expected {size}x{size}")
+    return np.where(image > 0, 255, 0).astype(np.uint8)
+
+
+def load_spawn_points(path: str | Path) -> np.ndarray:
+    """The sample spawn points (sample_spawn_points_xz.csv: a header, then 'index,x,z' rows) as an
+    (n, 2) float array of world (x, y) [m]; ConfigError naming the file and line otherwise."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the spawn points: {exc}") from None
+    points = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        fields = line.split(",")
+        try:
+            x, y = float(fields[1]), float(fields[2])
+        except (IndexError, ValueError):
+            raise ConfigError(f"{path}: line {number} is not 'index,x,z': {line[:60]!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ConfigError(f"{path}: line {number} has a non-finite coordinate")
+        points.append((x, y))
+    if not points:
+        raise ConfigError(f"{path}: no spawn points (expected a header line, then 'index,x,z' rows)")
+    return np.array(points, float)
 
 
 def truth_mask(ground_truth: np.ndarray) -> np.ndarray:

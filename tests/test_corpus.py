@@ -15,7 +15,8 @@ import pytest
 
 from rover.cli import main
 from rover.config import ConfigError
-from rover.replay import OFF_SPAWN_COLOUR, ON_SPAWN_COLOUR, SPAWN_RADIUS, load_spawns
+from rover.replay import OFF_SPAWN_COLOUR, ON_SPAWN_COLOUR, SPAWN_RADIUS
+from rover.supporting_functions import load_spawn_points
 
 SHORT = "Chesterfun"  # 417 frames driving up to the sample at spawn point 10 (103.77, 192.69)
 
@@ -65,7 +66,7 @@ def test_bad_spawn_files_are_errors_naming_the_line(tmp_path, text, message):
     path = tmp_path / "spawns.csv"
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):
-        load_spawns(path)
+        load_spawn_points(path)
 
 
 def test_a_bad_spawn_file_exits_2(recordings_dir, tmp_path, caplog):

@@ -13,7 +13,8 @@ import pytest
 from rover.cli import main
 from rover.config import Config
 from rover.recording import read_recording
-from rover.replay import load_ground_truth, replay
+from rover.replay import replay
+from rover.supporting_functions import load_ground_truth
 from rover.supporting_functions import map_metrics
 
 HEADER = "Path;SteerAngle;Throttle;Brake;Speed;X_Position;Y_Position;Pitch;Yaw;Roll"

@@ -485,7 +485,7 @@ def test_a_message_over_the_size_limit_drops_only_that_connection(server, frames
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--ground-truth", "/nonexistent/map.png"], "--ground-truth: cannot read"),
+    (["--ground-truth", "/nonexistent/map.png"], "--ground-truth: /nonexistent/map.png: cannot read"),
     (["--ground-truth", "{grid}"], "expected 200x200"),
     (["--port", "70000"], "--port: 70000 is not a TCP port"),
 ])

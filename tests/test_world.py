@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from rover.sim.dynamics import SimParams, blocked_points, footprint
-from rover.sim.world import (UNITY_START, WorldParams, boulder_corridors, generate_world, load_heights,
-                             load_spawn_points, unity_world)
+from rover.sim.world import UNITY_START, WorldParams, boulder_corridors, generate_world, load_heights, unity_world
+from rover.supporting_functions import load_spawn_points
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_spawn_points_and_start_are_free(unity):
 def test_bad_world_files_are_named(tmp_path):
     bad_csv = tmp_path / "spawns.csv"
     bad_csv.write_text("index,x,z\n1,abc,3\n")
-    with pytest.raises(ValueError, match="spawns.csv:2"):
+    with pytest.raises(ValueError, match="spawns.csv: line 2"):
         load_spawn_points(bad_csv)
     bad_npy = tmp_path / "h.npy"
     np.save(bad_npy, np.zeros((3, 4)))

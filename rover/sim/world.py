@@ -10,7 +10,6 @@ that missions are scored against.
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
 from dataclasses import dataclass
@@ -18,6 +17,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from rover.supporting_functions import load_ground_truth, load_spawn_points
 
 WORLD_SIZE = 200.0  # [m] both worlds span x, z in [0, 200]
 UNITY_START = (99.67, 85.589)  # [m] the rover prefab's position in proto3.unity
@@ -286,30 +287,6 @@ def _keeps_corridors(blocked: np.ndarray, rock: np.ndarray, centre: tuple[int, i
         _, _, stats, _ = cv2.connectedComponentsWithStats(passable(~obstacles, res).astype(np.uint8), connectivity=8)
         pieces.append(int((stats[1:, cv2.CC_STAT_AREA] * res ** 2 > 1.0).sum()))
     return pieces[1] <= pieces[0]
-
-
-def load_ground_truth(path: str | Path) -> np.ndarray:
-    """map_bw.png as a (200, 200) uint8 0/255 array, row = int(z), col = int(x)."""
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise ValueError(f"{path}: not a readable image")
-    if image.shape != (200, 200):
-        raise ValueError(f"{path}: expected a 200x200 map, got {image.shape[1]}x{image.shape[0]}")
-    return np.where(image > 127, 255, 0).astype(np.uint8)
-
-
-def load_spawn_points(path: str | Path) -> np.ndarray:
-    """The spawn CSV (header index,x,z) as an (N, 2) array of (x, z)."""
-    points = []
-    with open(path, newline="", encoding="utf-8") as handle:
-        for row_number, row in enumerate(csv.DictReader(handle), start=2):
-            try:
-                points.append((float(row["x"]), float(row["z"])))
-            except (KeyError, TypeError, ValueError):
-                raise ValueError(f"{path}:{row_number}: expected columns index,x,z with numbers") from None
-    if not points:
-        raise ValueError(f"{path}: no spawn points")
-    return np.asarray(points, np.float64)
 
 
 def load_heights(path: str | Path, resolution: float) -> np.ndarray:
