@@ -247,6 +247,12 @@ class DecisionConfig:
     replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
     goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
     goal_blocked_limit: int = 3  # blocked this often on the way, a goal is given up
+    # Last resort with samples missing and nothing reachable left to explore: paths may cross cells the
+    # map reads as wall within bridge_reach of passable ground (a floor neck ~1.5 m wide, its floor dark
+    # by the wall feet, is wall on the 1 m map), each at bridge_cost, creeping within bridge_slow_radius.
+    bridge_reach: float = 1.5  # [m] crosses bands of "wall" up to about twice this thick
+    bridge_cost: float = 30.0  # path cost of a bridge cell (above any passable cell's 1 + wall_weight)
+    bridge_slow_radius: float = 3.0  # [m]
     impassable_ahead: float = 1.2  # [m] a block marks the cell this far ahead impassable for paths
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
@@ -267,6 +273,7 @@ class DecisionConfig:
                     "stagnation_time", "frontier_retry", "wall_margin", "explore_radius", "search_radius",
                     "revisit_distance", "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius",
                     "replan_interval", "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead",
+                    "bridge_reach", "bridge_slow_radius",
                     "return_by", "return_speed", "return_detour", "give_up_by")
         for name in positive:
             value = getattr(self, name)
@@ -296,6 +303,8 @@ class DecisionConfig:
         _require(self.frontier_min_cells >= 1, "decision.frontier_min_cells must be at least 1")
         _require(self.path_turn_done < self.path_turn_angle,
                  "decision.path_turn_done must be below decision.path_turn_angle")
+        _require(self.bridge_cost > 1.0 + self.wall_weight,
+                 "decision.bridge_cost must exceed 1 + decision.wall_weight (the dearest passable cell)")
         _require(self.return_by <= self.give_up_by, "decision.return_by exceeds decision.give_up_by")
 
 

@@ -577,7 +577,19 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
     # The path is planned clear of walls, so its straight run sets the pace; the camera can still
     # slow the rover for what the map lacks, but not below a walking pace in a badly lit canyon.
     clearance = min(run + cfg.stop_distance, max(s.clearance, cfg.camera_trust))
-    return drive(cfg, s.telemetry.speed, steer, target_speed(cfg, clearance, steer))
+    speed = target_speed(cfg, clearance, steer)
+    if _near_bridge(memory, s):
+        speed = cfg.creep_speed  # into ground the camera reads as wall: slowly, it may be one
+    return drive(cfg, s.telemetry.speed, steer, speed)
+
+
+def _near_bridge(memory: NavigationMemory, s: Situation) -> bool:
+    """Within bridge_slow_radius of a bridge cell on the current path."""
+    points = memory.bridge_points
+    if points is None or not len(points):
+        return False
+    gaps = np.hypot(points[:, 0] - s.telemetry.x, points[:, 1] - s.telemetry.y)
+    return bool(gaps.min() <= s.config.bridge_slow_radius)
 
 
 def _arrive(memory: NavigationMemory, s: Situation) -> Command:
@@ -625,13 +637,18 @@ def _done(memory: NavigationMemory, s: Situation) -> Command:
 
 # ---------------------------------------------------------------- planning glue
 
-def _planning_grids(memory: NavigationMemory, s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _planning_grids(memory: NavigationMemory, s: Situation,
+                    bridged: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(navigable, known, cost) on the own map; where the rover has driven counts as passable,
-    where it was stopped dead does not."""
-    navigable, known = own_map(s.worldmap, s.config.passable_share, s.config.min_evidence)
+    where it was stopped dead does not. ``bridged``: the "wall" next to passable ground may be
+    crossed at bridge_cost a cell (:func:`planning.bridge_cells`)."""
+    cfg = s.config
+    navigable, known = own_map(s.worldmap, cfg.passable_share, cfg.min_evidence)
     navigable &= ~memory.impassable
     passable = (navigable | memory.visited) & ~memory.impassable
-    cost = planning.traversal_cost(planning.clearance_map(passable), s.config.wall_margin, s.config.wall_weight)
+    cost = planning.traversal_cost(planning.clearance_map(passable), cfg.wall_margin, cfg.wall_weight)
+    if bridged:
+        cost[planning.bridge_cells(passable, memory.impassable, cfg.bridge_reach)] = cfg.bridge_cost
     return navigable, known | memory.visited, cost
 
 
@@ -676,6 +693,8 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     if cells is not None:
         _set_path(memory, s, Mode.GOTO, cells)
         return _travel(memory, s)
+    if s.samples_left > 0 and frontier.any() and _plan_bridge(memory, s, frontier):
+        return _travel(memory, s)
     if s.samples_left > 0 and not memory.fine_search:
         memory.fine_search = True  # samples hide in pockets the sweep only glanced into: look closer
         return _seek_frontier(memory, s)
@@ -719,6 +738,30 @@ def _plan_rock(memory: NavigationMemory, s: Situation, cost: np.ndarray) -> bool
             memory.sought_rock = rock
             return True
     return False
+
+
+def _plan_bridge(memory: NavigationMemory, s: Situation, goals: np.ndarray) -> bool:
+    """A sample is missing and the map holds ground to explore (``goals``) that no path reaches:
+    plan across a thin band the map reads as wall (a floor neck too narrow for the 1 m map,
+    :func:`planning.bridge_cells`) to the nearest of it. The rover creeps through the band; where it
+    is a true wall the block bars the cell and the goal is given up after goal_blocked_limit blocks."""
+    _, _, cost = _planning_grids(memory, s, bridged=True)
+    cells = planning.shortest_path(cost, _rover_cell(s), goals)
+    log.debug("t=%.1f bridge search at (%.1f, %.1f): %s", s.now, *s.position,
+              f"goal {cells[-1]}, {len(cells)} cells away" if cells else "none")
+    if cells is None:
+        return False
+    _set_path(memory, s, Mode.GOTO, cells)
+    memory.bridging = True
+    memory.bridge_points = _bridge_points(cells, cost, s.config)
+    return True
+
+
+def _bridge_points(cells: list[tuple[int, int]], cost: np.ndarray, cfg: DecisionConfig) -> np.ndarray:
+    """(N, 2) [m] centres of the path's cells that cross a bridge (entered at bridge_cost)."""
+    centres = planning.cell_centres(cells)
+    index = np.asarray(cells, np.int64).reshape(-1, 2)
+    return centres[cost[index[:, 1], index[:, 0]] >= cfg.bridge_cost]
 
 
 def _plan_revisit(memory: NavigationMemory, s: Situation, navigable: np.ndarray, cost: np.ndarray) -> bool:
@@ -772,6 +815,8 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
     memory.goal_since = s.now
     memory.goal_blocks = 0
     memory.revisiting = False
+    memory.bridging = False
+    memory.bridge_points = None
     memory.sought_rock = None
     memory.planned_at = s.now
     memory.progress_xy = None
@@ -779,7 +824,7 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
 
 def _replan(memory: NavigationMemory, s: Situation) -> bool:
     """Re-plan to the same goal on the grown map; False when it became unreachable or (goto) explored."""
-    navigable, known, cost = _planning_grids(memory, s)
+    navigable, known, cost = _planning_grids(memory, s, memory.bridging)
     goal = memory.goal
     if memory.mode is Mode.GOTO and not memory.revisiting and memory.sought_rock is None:
         frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
@@ -794,6 +839,8 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     memory.path = planning.cell_centres(cells)
     memory.path_index = 0
     memory.planned_at = s.now
+    if memory.bridging:
+        memory.bridge_points = _bridge_points(cells, cost, s.config)
     return True
 
 

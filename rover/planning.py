@@ -40,6 +40,17 @@ def traversal_cost(clearance: np.ndarray, margin: float, weight: float) -> np.nd
     return cost.astype(np.float64)
 
 
+def bridge_cells(passable: np.ndarray, barred: np.ndarray, reach: float) -> np.ndarray:
+    """Impassable cells within ``reach`` [m] of passable ground, less the ``barred`` ones.
+
+    A neck of floor narrower than about two wall feet reads as wall on a 1 m map (the floor by a
+    wall's foot is dark, and every cell of the neck is part wall). Letting a path enter these cells
+    lets it cross a band of "wall" at most about 2 * reach thick between two stretches of passable
+    ground; where it is a true wall the rover is stopped and the cell barred.
+    """
+    return (distance_to(passable) <= reach) & ~passable & ~barred
+
+
 def frontier_mask(navigable: np.ndarray, known: np.ndarray, min_cells: int = 1) -> np.ndarray:
     """Navigable cells that touch (8-neighbourhood) an unknown cell, in clusters of >= ``min_cells``.
 
