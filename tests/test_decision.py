@@ -15,7 +15,7 @@ from rover.decision import (
     Mode, decide, drive, forward_clearance, get_steer_angle, no_obstacle_ahead, target_speed,
 )
 from rover.perception import Perception
-from rover.protocol import Telemetry
+from rover.protocol import Command, Telemetry
 from rover.state import RoverState
 
 CONFIG = DecisionConfig()
@@ -524,6 +524,48 @@ def test_with_samples_missing_the_swept_map_is_searched_closer_instead_of_going_
     assert rig.mode is Mode.GOTO and rig.state.navigation.fine_search
     goal = rig.state.navigation.goal
     assert abs(goal[1] + 0.5 - 100.0) > CONFIG.search_radius  # toward a side of the corridor
+
+
+def _two_rooms(rig: Rig, band: int) -> None:
+    """Two 11 m wide rooms split at x = 111 by a band ``band`` cells thick that the map reads as
+    wall; the west room is swept (driven along y = 100), the east one never entered."""
+    navigable = np.zeros((200, 200), bool)
+    navigable[95:106, 90:111] = True
+    navigable[95:106, 111 + band:135] = True
+    _paint(rig.state, navigable)
+    _drove(rig, range(90, 110))
+
+
+def test_with_samples_missing_the_rover_crosses_a_thin_band_read_as_wall_to_unexplored_ground_slowly():
+    rig = Rig()
+    _two_rooms(rig, band=2)  # a floor neck the 1 m map reads as wall (its floor dark by the wall feet)
+    _find_nothing(rig, 92.0, sample_count=2)
+    memory = rig.state.navigation
+    assert rig.mode is Mode.GOTO and memory.bridging and memory.goal[0] >= 113
+    crossing = [x for x, _ in _path_cells(rig) if 111 <= x <= 112]
+    assert sorted(set(crossing)) == [111, 112]
+    assert len(memory.bridge_points) == 2 and all(111 <= x < 113 for x, _ in memory.bridge_points)
+    path, first = memory.path, int(np.flatnonzero(memory.path[:, 0] >= 111)[0])
+
+    def drive_at(index: int) -> Command:
+        (x, y), (ahead_x, ahead_y) = path[index], path[index + 1]
+        yaw = math.degrees(math.atan2(ahead_y - y, ahead_x - x))
+        return rig.step(OPEN_FIELD, dt=0.1, speed=1.0, x=x, y=y, yaw=yaw, sample_count=2)
+
+    assert drive_at(first - 8).throttle > 0  # on the way
+    near = drive_at(first - 2)
+    assert near.brake > 0 and near.throttle == 0  # creeping into the band: it may be a wall
+
+
+@pytest.mark.parametrize("band, samples", [(4, 2), (2, 0)])
+def test_no_crossing_of_a_thick_wall_nor_with_every_sample_aboard(band, samples):
+    rig = Rig()
+    _two_rooms(rig, band=band)
+    _find_nothing(rig, 105.0, sample_count=samples)
+    assert not rig.state.navigation.bridging
+    assert rig.mode in (Mode.HOME, Mode.GOTO, Mode.FORWARD, Mode.STOP)
+    if rig.state.navigation.path is not None and rig.mode in (Mode.GOTO, Mode.HOME):
+        assert all(x <= 110 for x, _ in _path_cells(rig))
 
 
 def test_with_samples_missing_and_nothing_left_to_search_the_rover_revisits_the_stalest_ground_not_home():
