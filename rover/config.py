@@ -247,9 +247,10 @@ class DecisionConfig:
     replan_interval: float = 2.0  # [s] re-plan the current goal on the updated map this often
     goal_timeout: float = 60.0  # [s] a goal not reached by then is given up
     goal_blocked_limit: int = 3  # blocked this often on the way, a goal is given up
-    # Last resort with samples missing and nothing reachable left to explore: paths may cross cells the
-    # map reads as wall within bridge_reach of passable ground (a floor neck ~1.5 m wide, its floor dark
-    # by the wall feet, is wall on the 1 m map), each at bridge_cost, creeping within bridge_slow_radius.
+    # With samples missing and ground to explore that no path reaches (before the closer search): a path
+    # may cross cells the map reads as wall within bridge_reach of passable ground (a floor neck ~1.5 m
+    # wide, its floor dark by the wall feet, is wall on the 1 m map), each at bridge_cost, creeping
+    # within bridge_slow_radius of them.
     bridge_reach: float = 1.5  # [m] crosses bands of "wall" up to about twice this thick
     bridge_cost: float = 30.0  # path cost of a bridge cell (above any passable cell's 1 + wall_weight)
     bridge_slow_radius: float = 3.0  # [m]
