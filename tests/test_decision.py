@@ -557,6 +557,24 @@ def test_with_samples_missing_the_rover_crosses_a_thin_band_read_as_wall_to_unex
     assert near.brake > 0 and near.throttle == 0  # creeping into the band: it may be a wall
 
 
+def test_a_bridge_that_is_a_true_wall_stops_the_rover_and_bars_the_cell_for_the_next_plan():
+    rig = Rig()
+    _two_rooms(rig, band=2)
+    _find_nothing(rig, 92.0, sample_count=2)
+    memory = rig.state.navigation
+    bx, by = memory.bridge_points[0]
+    x, y = bx - CONFIG.impassable_ahead, by  # the wall's face: the cell impassable_ahead in front is the bridge
+    while rig.mode is not Mode.BLOCKED:
+        command = rig.step(OPEN_FIELD, speed=0.0, x=x, y=y, yaw=0.0, sample_count=2)
+        assert command.throttle <= CONFIG.throttle and rig.now < 60.0
+    assert memory.impassable[int(by), int(bx)]
+    while rig.mode is Mode.BLOCKED:
+        rig.step(OPEN_FIELD, speed=0.0, x=x, y=y, yaw=0.0, sample_count=2)
+        assert rig.now < 90.0
+    rig.step(OPEN_FIELD, speed=0.0, x=x, y=y, yaw=0.0, sample_count=2)
+    assert (int(bx), int(by)) not in _path_cells(rig)
+
+
 @pytest.mark.parametrize("band, samples", [(4, 2), (2, 0)])
 def test_no_crossing_of_a_thick_wall_nor_with_every_sample_aboard(band, samples):
     rig = Rig()
