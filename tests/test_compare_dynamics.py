@@ -76,5 +76,5 @@ def test_braking_and_steering_yaw_stay_at_their_measured_best(figures):
         if braking["n"] >= 5:  # 0.059-0.102 and 0.15-0.39 with the pitch and the wheels' hold (0.10-0.15 before)
             assert braking["speed_err_median"] <= 0.12, name
             assert braking["speed_err_p90"] <= 0.42, name
-        steering = result["rollout_1s"]["steering"]
-        assert math.isnan(steering["yaw_err_median_deg"]) or steering["yaw_err_median_deg"] <= 1.2, name
+        steering = result["rollout_1s"]["steering"]  # 0.08-0.42 with the yaw rate's lag (0.61-0.72 without)
+        assert math.isnan(steering["yaw_err_median_deg"]) or steering["yaw_err_median_deg"] <= 0.5, name

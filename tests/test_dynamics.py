@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rover.sim.dynamics import (BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn,
+from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, reported_speed, settle, start_fixed_turn,
                             transition)
 from rover.sim.world import flat_world
 
@@ -93,16 +93,34 @@ def test_pitch_follows_the_tyre_forces_and_speed_rebounds_after_a_stop(world):
 
 @pytest.mark.parametrize("speed, steer, bicycle", [(5.0, 15.0, 34.7), (4.0, -15.0, -39.0)])
 def test_yaw_rate_at_speed_is_a_share_of_the_kinematic_bicycle(world, speed, steer, bicycle):
-    state = moving(world, speed, yaw=90.0)
+    state = replace(moving(world, speed, yaw=90.0), yaw_rate=PARAMS.steer_yaw_ratio * bicycle)  # turning steadily
     after = transition(state, Control(throttle=1.0, steer=steer), PARAMS, world, DT)
     rate = ((after.yaw - state.yaw + 180) % 360 - 180) / DT
     assert rate == pytest.approx(PARAMS.steer_yaw_ratio * bicycle, rel=0.03)  # sim-facts §2's bicycle values
     assert 0.84 <= PARAMS.steer_yaw_ratio <= 0.97  # sim-facts §10: observed / bicycle 0.84-0.95
 
 
+def test_yaw_rate_lags_the_steering_more_at_speed(world):
+    """Recordings turn within the frame at 1.5-1.8 m/s but a frame or two late at 4-5 m/s."""
+    share = {}
+    for speed in (1.0, 5.0):
+        state = moving(world, speed, yaw=90.0)
+        steady = PARAMS.steer_yaw_ratio * bicycle_yaw_rate(speed, Control(throttle=1.0, steer=15.0), PARAMS)
+        after = transition(state, Control(throttle=1.0, steer=15.0), PARAMS, world, DT)
+        share[speed] = after.yaw_rate / steady
+        settled = run(world, state, Control(throttle=0.01, steer=15.0), 0.6)
+        assert settled.yaw_rate == pytest.approx(PARAMS.steer_yaw_ratio * bicycle_yaw_rate(
+            settled.horizontal_speed, Control(throttle=0.01, steer=15.0), PARAMS), rel=0.02)
+    assert share[1.0] == pytest.approx(1.0, rel=0.01)  # time constant 0.02 s: within one step
+    assert share[5.0] == pytest.approx(DT / (PARAMS.yaw_lag_per_speed * 5.0))  # 0.1 s: a fifth per step
+    assert run(world, replace(moving(world, 5.0), yaw_rate=30.0), Control(throttle=1.0), 0.5).yaw_rate < 0.3
+
+
 def test_turning_at_speed_costs_acceleration(world):
+    steady = PARAMS.steer_yaw_ratio * bicycle_yaw_rate(4.0, Control(throttle=1.0, steer=-15.0), PARAMS)
     straight = transition(moving(world, 4.0), Control(throttle=1.0), PARAMS, world, DT)
-    turning = transition(moving(world, 4.0), Control(throttle=1.0, steer=-15.0), PARAMS, world, DT)
+    turning = transition(replace(moving(world, 4.0), yaw_rate=steady), Control(throttle=1.0, steer=-15.0), PARAMS,
+                         world, DT)
     lost = (straight.horizontal_speed - turning.horizontal_speed) / DT
     yaw_rate = math.radians(((turning.yaw - straight.yaw + 180) % 360 - 180) / DT)
     assert lost == pytest.approx(PARAMS.cornering_drag * 4.0 * abs(yaw_rate), rel=0.02)

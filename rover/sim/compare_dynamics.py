@@ -244,6 +244,12 @@ def pitch_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
     return float((log.pitch[after] - log.pitch[before]) / seconds) if seconds > 0 else 0.0
 
 
+def yaw_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
+    """[deg/s] the logged yaw's rate at row m, from the row before (0 at the first row)."""
+    seconds = (steps[m] - steps[m - 1]) * params.physics_dt if m > 0 else 0.0
+    return float(signed_angle(log.yaw[m] - log.yaw[m - 1]) / seconds) if seconds > 0 else 0.0
+
+
 def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World) -> BodyState:
     """The body at row m: the logged pose and (centre of mass) speed; the suspension's pitch is the logged
     pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still."""
@@ -254,7 +260,8 @@ def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: Sim
                              vx=speed * math.cos(heading), vz=speed * math.sin(heading),
                              turning_in_place=bool(turning)), params, world)
     held = not turning and log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed
-    return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held)
+    return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held,
+                   yaw_rate=0.0 if turning else yaw_rate(log, m, steps, params))
 
 
 def rollout(log: Log, start: int, end: int, steps: np.ndarray, turning: bool, params: SimParams,

@@ -51,6 +51,12 @@ class SimParams:
     # where the drive law says 0.61. Deceleration = this x the lateral acceleration v * yaw rate; 0.05
     # took the worst recording's 1 s steering speed error p90 from 0.125 to 0.055 m/s (0.08 tried: 0.076).
     cornering_drag: float = 0.05
+    # The yaw rate follows the steering law with a first-order lag whose time constant grows with speed, as a
+    # linear bicycle with slip-based tyres does (its time constants scale with v): the recordings turn in
+    # the same frame at 1.5-1.8 m/s (hmirzaei) but one to two frames late at 4-5 m/s (rimoune, test_dataset).
+    # Over all six recordings 0.015, 0.02, 0.03, 0.045 gave the worst steering yaw medians 0.41, 0.42, 0.58,
+    # 1.01 deg (0.72 with none); 0.02 is lowest on four of six. Ratio 0.93 / 0.99 at 0.02: worst 0.89 / 0.59.
+    yaw_lag_per_speed: float = 0.02  # [s per m/s] [E]
     max_steer: float = 15.0  # [deg] maxSteering; commands are clamped to +-this
     wheel_angle_at_rest: float = 15.0  # [deg] front wheel angle at full steer, standstill
     wheel_angle_at_top_speed: float = 5.0  # [deg] ... at max_forward_speed
@@ -147,6 +153,7 @@ class BodyState:
     terrain_pitch: float = 0.0  # [deg] + nose down
     accel_pitch: float = 0.0  # [deg] + nose down, the suspension's pitch under the tyre forces
     accel_pitch_rate: float = 0.0  # [deg/s] its rate
+    yaw_rate: float = 0.0  # [deg/s] the body's yaw rate from the tyres (a turn in place is not one)
     held: bool = False  # the tyres hold the origin still (the centre of mass swings about it)
     roll: float = 0.0  # [deg] + right side up
     turning_in_place: bool = False
@@ -193,13 +200,13 @@ def brake_deceleration(brake: float, params: SimParams) -> float:
     return min(params.brake_gain * max(brake, 0.0), params.brake_limit)
 
 
-def longitudinal_speed(v: float, control: Control, params: SimParams, dt: float) -> float:
-    """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps."""
+def longitudinal_speed(v: float, yaw_rate: float, control: Control, params: SimParams, dt: float) -> float:
+    """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps;
+    ``yaw_rate`` [deg/s] is the body's, whose lateral acceleration costs speed while driving."""
     if not control.motor_input:
         return v * max(1.0 - params.coast_drag_per_speed * dt, 0.0)
     per_throttle = params.drive_accel_per_throttle if control.throttle >= 0 else params.reverse_accel_per_throttle
-    yaw_rate = math.radians(params.steer_yaw_ratio * bicycle_yaw_rate(v, control, params))
-    cornering = math.copysign(params.cornering_drag * abs(v * yaw_rate), v)
+    cornering = math.copysign(params.cornering_drag * abs(v * math.radians(yaw_rate)), v)
     new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v - cornering) * dt
     stopping = brake_deceleration(control.brake, params) * dt
     return math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
@@ -211,6 +218,14 @@ def front_wheel_angle(speed: float, control: Control, params: SimParams) -> floa
     full = params.wheel_angle_at_rest + (params.wheel_angle_at_top_speed - params.wheel_angle_at_rest) * t
     angle = full * control.steer / params.max_steer
     return 2.0 * angle if control.throttle < 0 else angle
+
+
+def yaw_rate_step(rate: float, target: float, speed: float, params: SimParams, dt: float) -> float:
+    """[deg/s] the yaw rate after ``dt`` of its first-order lag towards the steering law's ``target``."""
+    lag = params.yaw_lag_per_speed * abs(speed)
+    if lag <= dt:
+        return target
+    return rate + (target - rate) * dt / lag
 
 
 def bicycle_yaw_rate(speed: float, control: Control, params: SimParams) -> float:
@@ -379,6 +394,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     yaw = state.yaw
     held = False
     if turning:
+        yaw_rate = yaw_rate_step(state.yaw_rate, 0.0, 0.0, params, dt)
         scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
         vx, vz = state.vx * scale, state.vz * scale
         yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
@@ -396,7 +412,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
                                                  params.held_pitch_frequency, params.held_pitch_damping, dt)
             new_v, forward = -params.com_below_origin * math.radians(pitch_rate), 0.0
         else:
-            new_v = longitudinal_speed(v, control, params, dt)
+            new_v = longitudinal_speed(v, state.yaw_rate, control, params, dt)
             per_throttle = (params.drive_accel_per_throttle if control.throttle >= 0
                             else params.reverse_accel_per_throttle)
             drive = control.throttle * per_throttle if control.motor_input else 0.0
@@ -410,7 +426,9 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
             stops = abs(forward) < params.brake_hold_speed or forward * v <= 0.0 or new_v * v <= 0.0
             if control.brake > 0.0 and control.throttle == 0.0 and stops:  # the brakes stop the wheels: held
                 held, new_v, forward = True, -params.com_below_origin * math.radians(pitch_rate), 0.0
-        yaw = (yaw + params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params) * dt) % 360.0
+        yaw_rate = yaw_rate_step(state.yaw_rate, params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params),
+                                 forward, params, dt)
+        yaw = (yaw + yaw_rate * dt) % 360.0
         heading = math.radians(yaw)
         c, sn = math.cos(heading), math.sin(heading)
         vx, vz = new_v * c, new_v * sn
@@ -418,6 +436,6 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     contact = False
     if world.clearance_at(x, z) <= reach(params):
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
-    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held,
+    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held, yaw_rate=yaw_rate,
                     accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate, contact=contact)
     return settle(moved, params, world)
