@@ -73,7 +73,7 @@ def test_braking_and_steering_yaw_stay_at_their_measured_best(figures):
     """Not at the issue's targets (see the README): guards against getting worse."""
     for name, result in figures.items():
         braking = result["rollout_1s"]["braking"]
-        if braking["n"] >= 5:  # 0.059-0.102 and 0.15-0.39 with the pitch and the wheels' hold (0.10-0.15 before)
+        if braking["n"] >= 5:  # 0.058-0.092 and 0.13-0.30 with the catch sharing momentum (0.10-0.15, 0.39 before)
             assert braking["speed_err_median"] <= 0.12, name
             assert braking["speed_err_p90"] <= 0.42, name
         steering = result["rollout_1s"]["steering"]  # 0.08-0.42 with the yaw rate's lag (0.61-0.72 without)

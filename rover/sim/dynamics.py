@@ -103,8 +103,17 @@ class SimParams:
     # [m/s] [E] with the brakes on, the wheels lock once the origin is slower than this: below 1 m/s the
     # recordings' origins (from their positions) decelerate at 1.3-5.7 m/s^2 at any brake, above it at 0.5-3
     brake_hold_speed: float = 0.5
+    # When the tyres catch the origin, their impulse there is shared by the body's mass and pitch inertia, so
+    # the centre of mass keeps part of its speed and the body swings about the origin instead (hmirzaei's
+    # CoM speed runs on smoothly 0.31, 0.15, 0.04, -0.04, -0.15 m/s after its wheels stop). The share kept is
+    # d^2 / (k^2 + d^2) for the radius of gyration k: 0.49 if Unity's inertia tensor counted the colliders
+    # about the moved centre of mass, 0.94 if not. Fitted on the six recordings' braking rollouts with
+    # held_pitch_damping: kept 0.3 / 0.5 / 0.7 x damping 0.2 / 0.3 / 0.45 gave worst-recording median / p90
+    # 0.092 / 0.302 at (0.3, 0.2), 0.093 / 0.321 at (0.5, 0.3), 0.090 / 0.375 at (0.7, 0.45); 0 (the whole
+    # change on the centre of mass, as before) with 0.12: 0.102 / 0.387. Four of five braking recordings improve.
+    catch_speed_kept: float = 0.3  # [E]
     held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
-    held_pitch_damping: float = 0.12  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg)
+    held_pitch_damping: float = 0.2  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
     near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
     near_sample_radius: float = 0.58  # [m] [E] horizontal reach of the capsule test incl. rock radius
     pickup_phases: tuple[float, ...] = (1.0, 1.5, 1.5, 1.5, 1.5, 3.0)  # [s] the coroutine's waits
@@ -193,6 +202,17 @@ def pitch_step(pitch: float, rate: float, target: float, frequency: float, dampi
 def origin_speed(centre_speed: float, pitch_rate: float, params: SimParams) -> float:
     """[m/s] the origin's forward speed from the centre of mass's and the pitch rate [deg/s]."""
     return centre_speed + params.com_below_origin * math.radians(pitch_rate)
+
+
+def catch(centre_speed: float, pitch_rate: float, params: SimParams) -> tuple[float, float]:
+    """(centre of mass speed [m/s], pitch rate [deg/s]) just after the tyres catch the origin.
+
+    The tyres stop the origin with an impulse there. The body's inertia shares it: the centre of mass,
+    ``com_below_origin`` below, keeps ``catch_speed_kept`` of the origin's speed and the body pitches about
+    the origin with the rest (0: the pitch rate is kept, the centre of mass takes the whole change).
+    """
+    kept = centre_speed - origin_speed(centre_speed, pitch_rate, params) * (1.0 - params.catch_speed_kept)
+    return kept, -math.degrees(kept / params.com_below_origin)
 
 
 def brake_deceleration(brake: float, params: SimParams) -> float:
@@ -408,7 +428,8 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         held = control.throttle == 0.0 and (state.held or abs(origin_speed(v, state.accel_pitch_rate, params))
                                              < params.hold_speed)
         if held:
-            accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, 0.0,
+            pitch_rate = state.accel_pitch_rate if state.held else catch(v, state.accel_pitch_rate, params)[1]
+            accel_pitch, pitch_rate = pitch_step(state.accel_pitch, pitch_rate, 0.0,
                                                  params.held_pitch_frequency, params.held_pitch_damping, dt)
             new_v, forward = -params.com_below_origin * math.radians(pitch_rate), 0.0
         else:
@@ -425,7 +446,8 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
             forward = origin_speed(new_v, pitch_rate, params)
             stops = abs(forward) < params.brake_hold_speed or forward * v <= 0.0 or new_v * v <= 0.0
             if control.brake > 0.0 and control.throttle == 0.0 and stops:  # the brakes stop the wheels: held
-                held, new_v, forward = True, -params.com_below_origin * math.radians(pitch_rate), 0.0
+                new_v, pitch_rate = catch(new_v, pitch_rate, params)
+                held, forward = True, 0.0
         yaw_rate = yaw_rate_step(state.yaw_rate, params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params),
                                  forward, params, dt)
         yaw = (yaw + yaw_rate * dt) % 360.0
