@@ -91,6 +91,19 @@ def test_pitch_follows_the_tyre_forces_and_speed_rebounds_after_a_stop(world):
     assert abs(speeds[-1]) < 0.1  # and it dies away
 
 
+def test_when_the_wheels_catch_the_centre_of_mass_keeps_part_of_its_speed(world):
+    """The impulse that stops the origin is shared with the pitch: the centre of mass runs on and slows
+    over a few steps (hmirzaei: 0.31, 0.15, 0.04 m/s frame by frame), it does not stop dead."""
+    slow = moving(world, 0.4)
+    assert not slow.held
+    caught = transition(slow, Control(brake=0.2), PARAMS, world, DT)
+    assert caught.held
+    assert reported_speed(caught, PARAMS) == pytest.approx(0.4 * PARAMS.catch_speed_kept, abs=0.03)
+    later = run(world, caught, Control(), 0.3)
+    assert later.held and (later.x, later.z) == (caught.x, caught.z)  # the origin stays put
+    assert reported_speed(later, PARAMS) < reported_speed(caught, PARAMS)  # the swing slows the centre of mass
+
+
 @pytest.mark.parametrize("speed, steer, bicycle", [(5.0, 15.0, 34.7), (4.0, -15.0, -39.0)])
 def test_yaw_rate_at_speed_is_a_share_of_the_kinematic_bicycle(world, speed, steer, bicycle):
     state = replace(moving(world, speed, yaw=90.0), yaw_rate=PARAMS.steer_yaw_ratio * bicycle)  # turning steadily

@@ -2,9 +2,9 @@
 
 The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour cannot be
 reproduced analytically (sim-facts §8), so this model follows what was measured instead: drive,
-coasting and brake laws and a share of the kinematic bicycle's yaw rate, all fitted on the real
-recordings (rover.sim.compare_dynamics), the speed caps, and the exact turn-in-place and
-fixed-turn rules read from the C# sources. Contact with walls and boulders is frictionless and
+coasting and brake laws and a share of the kinematic bicycle's yaw rate (reached with a lag that
+grows with speed), all fitted on the real recordings (rover.sim.compare_dynamics), the speed caps,
+and the exact turn-in-place and fixed-turn rules read from the C# sources. Contact with walls and boulders is frictionless and
 pushes the body out of any penetration, as Unity's physics does (:func:`push_out`). :func:`transition` advances one
 physics step (0.02 s) and returns a new :class:`BodyState`; nothing is mutated.
 """
