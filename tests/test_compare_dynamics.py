@@ -73,8 +73,8 @@ def test_braking_and_steering_yaw_stay_at_their_measured_best(figures):
     """Not at the issue's targets (see the README): guards against getting worse."""
     for name, result in figures.items():
         braking = result["rollout_1s"]["braking"]
-        if braking["n"] >= 5:  # 0.058-0.092 and 0.13-0.30 with the catch sharing momentum (0.10-0.15, 0.39 before)
-            assert braking["speed_err_median"] <= 0.11, name
-            assert braking["speed_err_p90"] <= 0.35, name
+        if braking["n"] >= 5:  # 0.037-0.086 and 0.11-0.18 with the lagged, locking brakes (0.06-0.10, 0.39 before)
+            assert braking["speed_err_median"] <= 0.10, name
+            assert braking["speed_err_p90"] <= 0.25, name
         steering = result["rollout_1s"]["steering"]  # 0.08-0.42 with the yaw rate's lag (0.61-0.72 without)
         assert math.isnan(steering["yaw_err_median_deg"]) or steering["yaw_err_median_deg"] <= 0.5, name

@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, reported_speed, settle, start_fixed_turn,
-                            transition)
+from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_target, reported_speed, settle,
+                            start_fixed_turn, transition)
 from rover.sim.world import flat_world
 
 PARAMS = SimParams()
@@ -62,15 +62,38 @@ def test_coasting_drag_grows_with_speed(world):
     assert decel[4.5] == pytest.approx(0.058 * 4.5, rel=0.05)  # 0.296 at 4-5 m/s
 
 
+def settled_braking(world, speed, brake):
+    """Moving at ``speed`` with the brakes' deceleration already settled at ``brake``."""
+    state = moving(world, speed)
+    return replace(state, braking=brake_target(brake, speed, PARAMS))
+
+
 def test_brakes_level_off_near_the_measured_deceleration_and_do_not_reverse(world):
-    at = {brake: (3.0 - run(world, moving(world, 3.0), Control(brake=brake), 0.2).horizontal_speed) / 0.2
-          for brake in (0.2, 1.0, 10.0)}
+    at = {brake: (3.0 - run(world, settled_braking(world, 3.0, brake), Control(brake=brake), 0.2).horizontal_speed)
+          / 0.2 for brake in (0.2, 1.0, 10.0)}
     assert at[1.0] == pytest.approx(2.68, rel=0.1)  # sim-facts §10: 2.68 m/s^2 at brake 1
     assert at[10.0] == pytest.approx(at[1.0], rel=0.01)
     assert at[0.2] < at[1.0]
     stopped = run(world, moving(world, 3.0), Control(brake=10.0), 2.0)
     held = run(world, stopped, Control(brake=10.0), 1.0)
     assert stopped.held and held.held and (held.x, held.z) == (stopped.x, stopped.z)  # the wheels hold it
+
+
+def test_brakes_build_up_with_a_lag_and_lock_the_wheels_at_low_speed(world):
+    """Above 1 m/s the recordings decelerate less than the law while a brake ramps up; below it any
+    brake decelerates at 2-4.5 m/s^2 (the wheels lock and slide)."""
+    onset = transition(moving(world, 3.0), Control(brake=1.0), PARAMS, world, DT)
+    assert onset.braking == pytest.approx(PARAMS.brake_limit * DT / PARAMS.brake_lag)
+    settled = run(world, moving(world, 3.0), Control(brake=1.0), 0.4)
+    assert settled.braking == pytest.approx(PARAMS.brake_limit, rel=0.02)
+    eased = transition(settled, Control(brake=0.1), PARAMS, world, DT)
+    assert brake_target(0.1, 2.0, PARAMS) < eased.braking < PARAMS.brake_limit  # eases off with the lag
+    coasting = transition(settled, Control(), PARAMS, world, DT)
+    assert (settled.horizontal_speed - coasting.horizontal_speed) / DT == pytest.approx(
+        PARAMS.coast_drag_per_speed * settled.horizontal_speed, rel=0.05)  # released: no torque at once
+    slow = settled_braking(world, 1.0, 0.2)
+    light = (1.0 - reported_speed(run(world, slow, Control(brake=0.2), 0.1), PARAMS)) / 0.1
+    assert light > 2.0  # light brake below brake_slide_speed: the limit, not 4.5 x 0.2 = 0.9
 
 
 def test_pitch_follows_the_tyre_forces_and_speed_rebounds_after_a_stop(world):

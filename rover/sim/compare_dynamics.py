@@ -53,8 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from rover.recording import read_recording
-from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, origin_speed,
-                                reported_speed, settle, transition)
+from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, brake_target,
+                                origin_speed, reported_speed, settle, transition)
 from rover.sim.world import World, flat_world
 
 log = logging.getLogger(__name__)
@@ -252,7 +252,9 @@ def yaw_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
 
 def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World) -> BodyState:
     """The body at row m: the logged pose and (centre of mass) speed; the suspension's pitch is the logged
-    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still."""
+    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still.
+    The yaw rate and the brakes' lagging deceleration are what the rows before show: the yaw's rate from
+    row m - 1, the brake law settled at row m - 1's brake."""
     heading = math.radians(log.yaw[m])
     rate = pitch_rate(log, m, steps, params)
     speed = float(log.speed[m])
@@ -261,7 +263,8 @@ def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: Sim
                              turning_in_place=bool(turning)), params, world)
     held = not turning and log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed
     return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held,
-                   yaw_rate=0.0 if turning else yaw_rate(log, m, steps, params))
+                   yaw_rate=0.0 if turning else yaw_rate(log, m, steps, params),
+                   braking=brake_target(float(log.brake[m - 1]), speed, params) if m > 0 else 0.0)
 
 
 def rollout(log: Log, start: int, end: int, steps: np.ndarray, turning: bool, params: SimParams,

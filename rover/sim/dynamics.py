@@ -43,6 +43,20 @@ class SimParams:
     # and 1.8-2.0 at brake 0.5 on the centre of mass (4 x 100 N m of brake torque would give 3.6 per unit).
     brake_gain: float = 4.5  # [m/s^2 per unit brake]
     brake_limit: float = 2.5  # [m/s^2]
+    # While the brake is on, its deceleration follows the law with a first-order lag (the tyre force builds
+    # as the wheels slow), and below brake_slide_speed (the origin's) any brake gives the limit: the wheels,
+    # of little inertia and spin, lock and the tyres slide. Frame to frame above 1 m/s the recordings
+    # decelerate 0.72 (law 0.98) at a brake's onset, 1.26 / 1.63 / 2.10 (law 1.45 / 2.32 / 2.67) while it
+    # ramps up to 0.35 / 0.65 / 0.95, 2.65 (2.68) at brake 1; below 1 m/s light brakes give 2-4.5 m/s^2.
+    # Released, the brakes stop at once (Unity zeroes the torques without motor input): letting the lag's
+    # tail act on after release took the worst braking p90 from 0.182 to 0.351. Braking rollouts, worst recording median / p90 [m/s]: 0.092 / 0.302 with
+    # neither; lag 0.045 / 0.06 / 0.08 / 0.1 s x slide 1.0 / 1.1 / 1.3 / 1.5 m/s x brake_hold_speed
+    # 0.35 / 0.5 gave 0.086 / 0.182 at (0.06, 1.3, 0.5), 0.082 / 0.198 at (0.08, 1.3, 0.5), 0.080 / 0.230
+    # at (0.06, 1.0, 0.5). Leave-one-out over the five braking recordings: the held-out one errs 0.037 /
+    # 0.107, 0.069 / 0.245, 0.082 / 0.142, 0.085 / 0.177, but 0.067 / 0.545 for hmirzaei when its absence
+    # lets the fit pick brake_hold_speed 0.35: keep that at 0.5.
+    brake_lag: float = 0.06  # [s] [E]
+    brake_slide_speed: float = 1.3  # [m/s] [E]
     # Steering at speed turns less than the kinematic bicycle: observed / model 0.82-0.97 frame to frame
     # by recording and speed band; over 1 s rollouts 0.96 gave the smallest worst-recording yaw error
     # (median 0.72 deg; 0.87, 0.90, 0.93 and 0.98 were tried: 0.93, 1.03, 1.03 and 0.76 deg).
@@ -162,6 +176,7 @@ class BodyState:
     terrain_pitch: float = 0.0  # [deg] + nose down
     accel_pitch: float = 0.0  # [deg] + nose down, the suspension's pitch under the tyre forces
     accel_pitch_rate: float = 0.0  # [deg/s] its rate
+    braking: float = 0.0  # [m/s^2] the deceleration the brakes give now (it lags the command)
     yaw_rate: float = 0.0  # [deg/s] the body's yaw rate from the tyres (a turn in place is not one)
     held: bool = False  # the tyres hold the origin still (the centre of mass swings about it)
     roll: float = 0.0  # [deg] + right side up
@@ -215,12 +230,28 @@ def catch(centre_speed: float, pitch_rate: float, params: SimParams) -> tuple[fl
     return kept, -math.degrees(kept / params.com_below_origin)
 
 
+def brake_target(brake: float, speed: float, params: SimParams) -> float:
+    """[m/s^2] the brakes' deceleration once settled at the origin's ``speed``: the law, or the limit
+    once the wheels lock below ``brake_slide_speed``."""
+    law = brake_deceleration(brake, params)
+    return params.brake_limit if brake > 0.0 and abs(speed) < params.brake_slide_speed else law
+
+
+def brake_step(braking: float, brake: float, speed: float, params: SimParams, dt: float) -> float:
+    """[m/s^2] the brakes' deceleration after ``dt`` of its first-order lag towards :func:`brake_target`."""
+    target = brake_target(brake, speed, params)
+    if params.brake_lag <= dt:
+        return target
+    return braking + (target - braking) * dt / params.brake_lag
+
+
 def brake_deceleration(brake: float, params: SimParams) -> float:
     """[m/s^2] deceleration the brakes add at a brake command: proportional, levelling off at the limit."""
     return min(params.brake_gain * max(brake, 0.0), params.brake_limit)
 
 
-def longitudinal_speed(v: float, yaw_rate: float, control: Control, params: SimParams, dt: float) -> float:
+def longitudinal_speed(v: float, yaw_rate: float, control: Control, params: SimParams, dt: float,
+                       braking: float | None = None) -> float:
     """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps;
     ``yaw_rate`` [deg/s] is the body's, whose lateral acceleration costs speed while driving."""
     if not control.motor_input:
@@ -228,7 +259,7 @@ def longitudinal_speed(v: float, yaw_rate: float, control: Control, params: SimP
     per_throttle = params.drive_accel_per_throttle if control.throttle >= 0 else params.reverse_accel_per_throttle
     cornering = math.copysign(params.cornering_drag * abs(v * math.radians(yaw_rate)), v)
     new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v - cornering) * dt
-    stopping = brake_deceleration(control.brake, params) * dt
+    stopping = (brake_deceleration(control.brake, params) if braking is None else braking) * dt
     return math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
 
 
@@ -413,6 +444,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         turning = False
     yaw = state.yaw
     held = False
+    braking = 0.0
     if turning:
         yaw_rate = yaw_rate_step(state.yaw_rate, 0.0, 0.0, params, dt)
         scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
@@ -433,7 +465,9 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
                                                  params.held_pitch_frequency, params.held_pitch_damping, dt)
             new_v, forward = -params.com_below_origin * math.radians(pitch_rate), 0.0
         else:
-            new_v = longitudinal_speed(v, state.yaw_rate, control, params, dt)
+            braking = brake_step(state.braking, control.brake, origin_speed(v, state.accel_pitch_rate, params),
+                                 params, dt)
+            new_v = longitudinal_speed(v, state.yaw_rate, control, params, dt, braking)
             per_throttle = (params.drive_accel_per_throttle if control.throttle >= 0
                             else params.reverse_accel_per_throttle)
             drive = control.throttle * per_throttle if control.motor_input else 0.0
@@ -459,5 +493,6 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     if world.clearance_at(x, z) <= reach(params):
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
     moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held, yaw_rate=yaw_rate,
+                    braking=braking,
                     accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate, contact=contact)
     return settle(moved, params, world)
