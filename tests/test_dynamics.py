@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rover.sim.dynamics import (BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn,
-                            transition)
+from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_target, reported_speed, settle,
+                            start_fixed_turn, transition)
 from rover.sim.world import flat_world
 
 PARAMS = SimParams()
@@ -62,15 +62,38 @@ def test_coasting_drag_grows_with_speed(world):
     assert decel[4.5] == pytest.approx(0.058 * 4.5, rel=0.05)  # 0.296 at 4-5 m/s
 
 
+def settled_braking(world, speed, brake):
+    """Moving at ``speed`` with the brakes' deceleration already settled at ``brake``."""
+    state = moving(world, speed)
+    return replace(state, braking=brake_target(brake, speed, PARAMS))
+
+
 def test_brakes_level_off_near_the_measured_deceleration_and_do_not_reverse(world):
-    at = {brake: (3.0 - run(world, moving(world, 3.0), Control(brake=brake), 0.2).horizontal_speed) / 0.2
-          for brake in (0.2, 1.0, 10.0)}
+    at = {brake: (3.0 - run(world, settled_braking(world, 3.0, brake), Control(brake=brake), 0.2).horizontal_speed)
+          / 0.2 for brake in (0.2, 1.0, 10.0)}
     assert at[1.0] == pytest.approx(2.68, rel=0.1)  # sim-facts §10: 2.68 m/s^2 at brake 1
     assert at[10.0] == pytest.approx(at[1.0], rel=0.01)
     assert at[0.2] < at[1.0]
     stopped = run(world, moving(world, 3.0), Control(brake=10.0), 2.0)
     held = run(world, stopped, Control(brake=10.0), 1.0)
     assert stopped.held and held.held and (held.x, held.z) == (stopped.x, stopped.z)  # the wheels hold it
+
+
+def test_brakes_build_up_with_a_lag_and_lock_the_wheels_at_low_speed(world):
+    """Above 1 m/s the recordings decelerate less than the law while a brake ramps up; below it any
+    brake decelerates at 2-4.5 m/s^2 (the wheels lock and slide)."""
+    onset = transition(moving(world, 3.0), Control(brake=1.0), PARAMS, world, DT)
+    assert onset.braking == pytest.approx(PARAMS.brake_limit * DT / PARAMS.brake_lag)
+    settled = run(world, moving(world, 3.0), Control(brake=1.0), 0.4)
+    assert settled.braking == pytest.approx(PARAMS.brake_limit, rel=0.02)
+    eased = transition(settled, Control(brake=0.1), PARAMS, world, DT)
+    assert brake_target(0.1, 2.0, PARAMS) < eased.braking < PARAMS.brake_limit  # eases off with the lag
+    coasting = transition(settled, Control(), PARAMS, world, DT)
+    assert (settled.horizontal_speed - coasting.horizontal_speed) / DT == pytest.approx(
+        PARAMS.coast_drag_per_speed * settled.horizontal_speed, rel=0.05)  # released: no torque at once
+    slow = settled_braking(world, 1.0, 0.2)
+    light = (1.0 - reported_speed(run(world, slow, Control(brake=0.2), 0.1), PARAMS)) / 0.1
+    assert light > 2.0  # light brake below brake_slide_speed: the limit, not 4.5 x 0.2 = 0.9
 
 
 def test_pitch_follows_the_tyre_forces_and_speed_rebounds_after_a_stop(world):
@@ -91,18 +114,49 @@ def test_pitch_follows_the_tyre_forces_and_speed_rebounds_after_a_stop(world):
     assert abs(speeds[-1]) < 0.1  # and it dies away
 
 
+def test_when_the_wheels_catch_the_centre_of_mass_keeps_part_of_its_speed(world):
+    """The impulse that stops the origin is shared with the pitch: the centre of mass runs on and slows
+    over a few steps (hmirzaei: 0.31, 0.15, 0.04 m/s frame by frame), it does not stop dead."""
+    slow = moving(world, 0.4)
+    assert not slow.held
+    caught = transition(slow, Control(brake=0.2), PARAMS, world, DT)
+    assert caught.held
+    assert reported_speed(caught, PARAMS) == pytest.approx(0.4 * PARAMS.catch_speed_kept, abs=0.03)
+    later = run(world, caught, Control(), 0.3)
+    assert later.held and (later.x, later.z) == (caught.x, caught.z)  # the origin stays put
+    assert reported_speed(later, PARAMS) < reported_speed(caught, PARAMS)  # the swing slows the centre of mass
+
+
 @pytest.mark.parametrize("speed, steer, bicycle", [(5.0, 15.0, 34.7), (4.0, -15.0, -39.0)])
 def test_yaw_rate_at_speed_is_a_share_of_the_kinematic_bicycle(world, speed, steer, bicycle):
-    state = moving(world, speed, yaw=90.0)
+    state = replace(moving(world, speed, yaw=90.0), yaw_rate=PARAMS.steer_yaw_ratio * bicycle)  # turning steadily
     after = transition(state, Control(throttle=1.0, steer=steer), PARAMS, world, DT)
     rate = ((after.yaw - state.yaw + 180) % 360 - 180) / DT
     assert rate == pytest.approx(PARAMS.steer_yaw_ratio * bicycle, rel=0.03)  # sim-facts §2's bicycle values
     assert 0.84 <= PARAMS.steer_yaw_ratio <= 0.97  # sim-facts §10: observed / bicycle 0.84-0.95
 
 
+def test_yaw_rate_lags_the_steering_more_at_speed(world):
+    """Recordings turn within the frame at 1.5-1.8 m/s but a frame or two late at 4-5 m/s."""
+    share = {}
+    for speed in (1.0, 5.0):
+        state = moving(world, speed, yaw=90.0)
+        steady = PARAMS.steer_yaw_ratio * bicycle_yaw_rate(speed, Control(throttle=1.0, steer=15.0), PARAMS)
+        after = transition(state, Control(throttle=1.0, steer=15.0), PARAMS, world, DT)
+        share[speed] = after.yaw_rate / steady
+        settled = run(world, state, Control(throttle=0.01, steer=15.0), 0.6)
+        assert settled.yaw_rate == pytest.approx(PARAMS.steer_yaw_ratio * bicycle_yaw_rate(
+            settled.horizontal_speed, Control(throttle=0.01, steer=15.0), PARAMS), rel=0.02)
+    assert share[1.0] == pytest.approx(1.0, rel=0.01)  # time constant 0.02 s: within one step
+    assert share[5.0] == pytest.approx(DT / (PARAMS.yaw_lag_per_speed * 5.0))  # 0.1 s: a fifth per step
+    assert run(world, replace(moving(world, 5.0), yaw_rate=30.0), Control(throttle=1.0), 0.5).yaw_rate < 0.3
+
+
 def test_turning_at_speed_costs_acceleration(world):
+    steady = PARAMS.steer_yaw_ratio * bicycle_yaw_rate(4.0, Control(throttle=1.0, steer=-15.0), PARAMS)
     straight = transition(moving(world, 4.0), Control(throttle=1.0), PARAMS, world, DT)
-    turning = transition(moving(world, 4.0), Control(throttle=1.0, steer=-15.0), PARAMS, world, DT)
+    turning = transition(replace(moving(world, 4.0), yaw_rate=steady), Control(throttle=1.0, steer=-15.0), PARAMS,
+                         world, DT)
     lost = (straight.horizontal_speed - turning.horizontal_speed) / DT
     yaw_rate = math.radians(((turning.yaw - straight.yaw + 180) % 360 - 180) / DT)
     assert lost == pytest.approx(PARAMS.cornering_drag * 4.0 * abs(yaw_rate), rel=0.02)

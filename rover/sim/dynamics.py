@@ -2,9 +2,9 @@
 
 The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour cannot be
 reproduced analytically (sim-facts §8), so this model follows what was measured instead: drive,
-coasting and brake laws and a share of the kinematic bicycle's yaw rate, all fitted on the real
-recordings (rover.sim.compare_dynamics), the speed caps, and the exact turn-in-place and
-fixed-turn rules read from the C# sources. Contact with walls and boulders is frictionless and
+coasting and brake laws and a share of the kinematic bicycle's yaw rate (reached with a lag that
+grows with speed), all fitted on the real recordings (rover.sim.compare_dynamics), the speed caps,
+and the exact turn-in-place and fixed-turn rules read from the C# sources. Contact with walls and boulders is frictionless and
 pushes the body out of any penetration, as Unity's physics does (:func:`push_out`). :func:`transition` advances one
 physics step (0.02 s) and returns a new :class:`BodyState`; nothing is mutated.
 """
@@ -43,6 +43,20 @@ class SimParams:
     # and 1.8-2.0 at brake 0.5 on the centre of mass (4 x 100 N m of brake torque would give 3.6 per unit).
     brake_gain: float = 4.5  # [m/s^2 per unit brake]
     brake_limit: float = 2.5  # [m/s^2]
+    # While the brake is on, its deceleration follows the law with a first-order lag (the tyre force builds
+    # as the wheels slow), and below brake_slide_speed (the origin's) any brake gives the limit: the wheels,
+    # of little inertia and spin, lock and the tyres slide. Frame to frame above 1 m/s the recordings
+    # decelerate 0.72 (law 0.98) at a brake's onset, 1.26 / 1.63 / 2.10 (law 1.45 / 2.32 / 2.67) while it
+    # ramps up to 0.35 / 0.65 / 0.95, 2.65 (2.68) at brake 1; below 1 m/s light brakes give 2-4.5 m/s^2.
+    # Released, the brakes stop at once (Unity zeroes the torques without motor input): letting the lag's
+    # tail act on after release took the worst braking p90 from 0.182 to 0.351. Braking rollouts, worst recording median / p90 [m/s]: 0.092 / 0.302 with
+    # neither; lag 0.045 / 0.06 / 0.08 / 0.1 s x slide 1.0 / 1.1 / 1.3 / 1.5 m/s x brake_hold_speed
+    # 0.35 / 0.5 gave 0.086 / 0.182 at (0.06, 1.3, 0.5), 0.082 / 0.198 at (0.08, 1.3, 0.5), 0.080 / 0.230
+    # at (0.06, 1.0, 0.5). Leave-one-out over the five braking recordings: the held-out one errs 0.037 /
+    # 0.107, 0.069 / 0.245, 0.082 / 0.142, 0.085 / 0.177, but 0.067 / 0.545 for hmirzaei when its absence
+    # lets the fit pick brake_hold_speed 0.35: keep that at 0.5.
+    brake_lag: float = 0.06  # [s] [E]
+    brake_slide_speed: float = 1.3  # [m/s] [E]
     # Steering at speed turns less than the kinematic bicycle: observed / model 0.82-0.97 frame to frame
     # by recording and speed band; over 1 s rollouts 0.96 gave the smallest worst-recording yaw error
     # (median 0.72 deg; 0.87, 0.90, 0.93 and 0.98 were tried: 0.93, 1.03, 1.03 and 0.76 deg).
@@ -51,6 +65,12 @@ class SimParams:
     # where the drive law says 0.61. Deceleration = this x the lateral acceleration v * yaw rate; 0.05
     # took the worst recording's 1 s steering speed error p90 from 0.125 to 0.055 m/s (0.08 tried: 0.076).
     cornering_drag: float = 0.05
+    # The yaw rate follows the steering law with a first-order lag whose time constant grows with speed, as a
+    # linear bicycle with slip-based tyres does (its time constants scale with v): the recordings turn in
+    # the same frame at 1.5-1.8 m/s (hmirzaei) but one to two frames late at 4-5 m/s (rimoune, test_dataset).
+    # Over all six recordings 0.015, 0.02, 0.03, 0.045 gave the worst steering yaw medians 0.41, 0.42, 0.58,
+    # 1.01 deg (0.72 with none); 0.02 is lowest on four of six. Ratio 0.93 / 0.99 at 0.02: worst 0.89 / 0.59.
+    yaw_lag_per_speed: float = 0.02  # [s per m/s] [E]
     max_steer: float = 15.0  # [deg] maxSteering; commands are clamped to +-this
     wheel_angle_at_rest: float = 15.0  # [deg] front wheel angle at full steer, standstill
     wheel_angle_at_top_speed: float = 5.0  # [deg] ... at max_forward_speed
@@ -97,8 +117,17 @@ class SimParams:
     # [m/s] [E] with the brakes on, the wheels lock once the origin is slower than this: below 1 m/s the
     # recordings' origins (from their positions) decelerate at 1.3-5.7 m/s^2 at any brake, above it at 0.5-3
     brake_hold_speed: float = 0.5
+    # When the tyres catch the origin, their impulse there is shared by the body's mass and pitch inertia, so
+    # the centre of mass keeps part of its speed and the body swings about the origin instead (hmirzaei's
+    # CoM speed runs on smoothly 0.31, 0.15, 0.04, -0.04, -0.15 m/s after its wheels stop). The share kept is
+    # d^2 / (k^2 + d^2) for the radius of gyration k: 0.49 if Unity's inertia tensor counted the colliders
+    # about the moved centre of mass, 0.94 if not. Fitted on the six recordings' braking rollouts with
+    # held_pitch_damping: kept 0.3 / 0.5 / 0.7 x damping 0.2 / 0.3 / 0.45 gave worst-recording median / p90
+    # 0.092 / 0.302 at (0.3, 0.2), 0.093 / 0.321 at (0.5, 0.3), 0.090 / 0.375 at (0.7, 0.45); 0 (the whole
+    # change on the centre of mass, as before) with 0.12: 0.102 / 0.387. Four of five braking recordings improve.
+    catch_speed_kept: float = 0.3  # [E]
     held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
-    held_pitch_damping: float = 0.12  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg)
+    held_pitch_damping: float = 0.2  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
     near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
     near_sample_radius: float = 0.58  # [m] [E] horizontal reach of the capsule test incl. rock radius
     pickup_phases: tuple[float, ...] = (1.0, 1.5, 1.5, 1.5, 1.5, 3.0)  # [s] the coroutine's waits
@@ -147,6 +176,8 @@ class BodyState:
     terrain_pitch: float = 0.0  # [deg] + nose down
     accel_pitch: float = 0.0  # [deg] + nose down, the suspension's pitch under the tyre forces
     accel_pitch_rate: float = 0.0  # [deg/s] its rate
+    braking: float = 0.0  # [m/s^2] the deceleration the brakes give now (it lags the command)
+    yaw_rate: float = 0.0  # [deg/s] the body's yaw rate from the tyres (a turn in place is not one)
     held: bool = False  # the tyres hold the origin still (the centre of mass swings about it)
     roll: float = 0.0  # [deg] + right side up
     turning_in_place: bool = False
@@ -188,20 +219,47 @@ def origin_speed(centre_speed: float, pitch_rate: float, params: SimParams) -> f
     return centre_speed + params.com_below_origin * math.radians(pitch_rate)
 
 
+def catch(centre_speed: float, pitch_rate: float, params: SimParams) -> tuple[float, float]:
+    """(centre of mass speed [m/s], pitch rate [deg/s]) just after the tyres catch the origin.
+
+    The tyres stop the origin with an impulse there. The body's inertia shares it: the centre of mass,
+    ``com_below_origin`` below, keeps ``catch_speed_kept`` of the origin's speed and the body pitches about
+    the origin with the rest (0: the pitch rate is kept, the centre of mass takes the whole change).
+    """
+    kept = centre_speed - origin_speed(centre_speed, pitch_rate, params) * (1.0 - params.catch_speed_kept)
+    return kept, -math.degrees(kept / params.com_below_origin)
+
+
+def brake_target(brake: float, speed: float, params: SimParams) -> float:
+    """[m/s^2] the brakes' deceleration once settled at the origin's ``speed``: the law, or the limit
+    once the wheels lock below ``brake_slide_speed``."""
+    law = brake_deceleration(brake, params)
+    return params.brake_limit if brake > 0.0 and abs(speed) < params.brake_slide_speed else law
+
+
+def brake_step(braking: float, brake: float, speed: float, params: SimParams, dt: float) -> float:
+    """[m/s^2] the brakes' deceleration after ``dt`` of its first-order lag towards :func:`brake_target`."""
+    target = brake_target(brake, speed, params)
+    if params.brake_lag <= dt:
+        return target
+    return braking + (target - braking) * dt / params.brake_lag
+
+
 def brake_deceleration(brake: float, params: SimParams) -> float:
     """[m/s^2] deceleration the brakes add at a brake command: proportional, levelling off at the limit."""
     return min(params.brake_gain * max(brake, 0.0), params.brake_limit)
 
 
-def longitudinal_speed(v: float, control: Control, params: SimParams, dt: float) -> float:
-    """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps."""
+def longitudinal_speed(v: float, yaw_rate: float, control: Control, params: SimParams, dt: float,
+                       braking: float | None = None) -> float:
+    """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps;
+    ``yaw_rate`` [deg/s] is the body's, whose lateral acceleration costs speed while driving."""
     if not control.motor_input:
         return v * max(1.0 - params.coast_drag_per_speed * dt, 0.0)
     per_throttle = params.drive_accel_per_throttle if control.throttle >= 0 else params.reverse_accel_per_throttle
-    yaw_rate = math.radians(params.steer_yaw_ratio * bicycle_yaw_rate(v, control, params))
-    cornering = math.copysign(params.cornering_drag * abs(v * yaw_rate), v)
+    cornering = math.copysign(params.cornering_drag * abs(v * math.radians(yaw_rate)), v)
     new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v - cornering) * dt
-    stopping = brake_deceleration(control.brake, params) * dt
+    stopping = (brake_deceleration(control.brake, params) if braking is None else braking) * dt
     return math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
 
 
@@ -211,6 +269,14 @@ def front_wheel_angle(speed: float, control: Control, params: SimParams) -> floa
     full = params.wheel_angle_at_rest + (params.wheel_angle_at_top_speed - params.wheel_angle_at_rest) * t
     angle = full * control.steer / params.max_steer
     return 2.0 * angle if control.throttle < 0 else angle
+
+
+def yaw_rate_step(rate: float, target: float, speed: float, params: SimParams, dt: float) -> float:
+    """[deg/s] the yaw rate after ``dt`` of its first-order lag towards the steering law's ``target``."""
+    lag = params.yaw_lag_per_speed * abs(speed)
+    if lag <= dt:
+        return target
+    return rate + (target - rate) * dt / lag
 
 
 def bicycle_yaw_rate(speed: float, control: Control, params: SimParams) -> float:
@@ -378,7 +444,9 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         turning = False
     yaw = state.yaw
     held = False
+    braking = 0.0
     if turning:
+        yaw_rate = yaw_rate_step(state.yaw_rate, 0.0, 0.0, params, dt)
         scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
         vx, vz = state.vx * scale, state.vz * scale
         yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
@@ -392,11 +460,14 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         held = control.throttle == 0.0 and (state.held or abs(origin_speed(v, state.accel_pitch_rate, params))
                                              < params.hold_speed)
         if held:
-            accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, 0.0,
+            pitch_rate = state.accel_pitch_rate if state.held else catch(v, state.accel_pitch_rate, params)[1]
+            accel_pitch, pitch_rate = pitch_step(state.accel_pitch, pitch_rate, 0.0,
                                                  params.held_pitch_frequency, params.held_pitch_damping, dt)
             new_v, forward = -params.com_below_origin * math.radians(pitch_rate), 0.0
         else:
-            new_v = longitudinal_speed(v, control, params, dt)
+            braking = brake_step(state.braking, control.brake, origin_speed(v, state.accel_pitch_rate, params),
+                                 params, dt)
+            new_v = longitudinal_speed(v, state.yaw_rate, control, params, dt, braking)
             per_throttle = (params.drive_accel_per_throttle if control.throttle >= 0
                             else params.reverse_accel_per_throttle)
             drive = control.throttle * per_throttle if control.motor_input else 0.0
@@ -409,8 +480,11 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
             forward = origin_speed(new_v, pitch_rate, params)
             stops = abs(forward) < params.brake_hold_speed or forward * v <= 0.0 or new_v * v <= 0.0
             if control.brake > 0.0 and control.throttle == 0.0 and stops:  # the brakes stop the wheels: held
-                held, new_v, forward = True, -params.com_below_origin * math.radians(pitch_rate), 0.0
-        yaw = (yaw + params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params) * dt) % 360.0
+                new_v, pitch_rate = catch(new_v, pitch_rate, params)
+                held, forward = True, 0.0
+        yaw_rate = yaw_rate_step(state.yaw_rate, params.steer_yaw_ratio * bicycle_yaw_rate(forward, control, params),
+                                 forward, params, dt)
+        yaw = (yaw + yaw_rate * dt) % 360.0
         heading = math.radians(yaw)
         c, sn = math.cos(heading), math.sin(heading)
         vx, vz = new_v * c, new_v * sn
@@ -418,6 +492,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     contact = False
     if world.clearance_at(x, z) <= reach(params):
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
-    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held,
+    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held, yaw_rate=yaw_rate,
+                    braking=braking,
                     accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate, contact=contact)
     return settle(moved, params, world)
