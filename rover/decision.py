@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-import cv2
 import numpy as np
 
 from rover import planning
@@ -272,7 +271,7 @@ def _remember_ground(memory: NavigationMemory, s: Situation) -> None:
         memory.visited[block] = True
         np.minimum(memory.first_visit[block], np.float32(s.now), out=memory.first_visit[block])
         memory.last_visit[block] = s.now
-    memory.known_cells = cv2.countNonZero(s.worldmap.votes[..., 2])  # far walls are not new ground
+    memory.known_cells = s.worldmap.ground_cells()  # far walls are not new ground
     if memory.known_cells >= memory.gain_anchor + s.config.min_new_cells:
         memory.gain_anchor = memory.known_cells
         memory.last_gain_time = s.now

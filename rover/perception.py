@@ -388,10 +388,11 @@ class Perceiver:
         ground = image[first_row:]  # rows above never reach the top-down view
         terrain = cv2.inRange(ground, *self._terrain)
         rock = cv2.inRange(ground, *self._rock)
-        # Labels in one pass, 1 + 2·terrain + rock (masks are 0/255): 1 obstacle, 2 rock, 3 navigable
-        # (4, both, cannot happen with terrain's bright blue and rock's dark blue); 0 = outside the view.
+        # Labels 1 + 2·terrain + rock (masks are 0/255, so their bits 2 and 1): 1 obstacle, 2 rock,
+        # 3 navigable (4, both, cannot happen with terrain's bright blue and rock's dark blue); 0 =
+        # outside the view. Integer ops: cheaper than one addWeighted's float arithmetic.
         labels_image = np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH), np.uint8)
-        cv2.addWeighted(terrain, 2.0 / 255.0, rock, 1.0 / 255.0, 1.0, dst=labels_image[first_row:])
+        cv2.add(cv2.add(cv2.bitwise_and(terrain, 2), cv2.bitwise_and(rock, 1)), 1, dst=labels_image[first_row:])
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
@@ -403,34 +404,38 @@ class Perceiver:
             perception.mapped = True
             perception.origin = (pose.x, pose.y)
             classes = flat.take(self._lattice)
-            seen = classes != 0
-            cells, kept = self._world_cells(seen, pose)
-            classes = classes[seen]
-            if kept is not None:
-                classes = classes[kept]
-            perception.nav_cells = cells[classes == NAVIGABLE]
-            perception.obs_cells = cells[classes == OBSTACLE]
+            cells, on_map = self._world_cells(pose)
+            navigable, obstacle = classes == NAVIGABLE, classes == OBSTACLE
+            if on_map is not None:
+                navigable &= on_map
+                obstacle &= on_map
+            perception.nav_cells = cells[navigable]
+            perception.obs_cells = cells[obstacle]
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
             self._locate_rocks(rock, terrain, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, seen: np.ndarray, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
-        """(flat world cell y·size + x of the on-map points, which of the ``seen`` lattice points are on
-        the map; None when all are, as for any rover more than map_range + 1 m inside the map).
+    def _world_cells(self, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
+        """(flat world cell y·size + x of every lattice point, which of them lie on the map; None when
+        all do, as for any rover more than map_range + 1 m inside the map).
 
         :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
-        for anything above -1 m (and lands at most at -1 below: off-map either way).
+        for anything above -1 m (and lands at most at -1 below: off-map either way). All lattice
+        points, in view or not: selecting the ~60% in view first costs more than it saves.
         """
         yaw = math.radians(pose.yaw)
-        world = self._lattice_points[seen] * np.complex64(complex(math.cos(yaw), math.sin(yaw)))
+        world = self._lattice_points * np.complex64(complex(math.cos(yaw), math.sin(yaw)))
         world += np.complex64(complex(pose.x + 1.0, pose.y + 1.0))
-        xi, yi = world.real.astype(np.int32), world.imag.astype(np.int32)
+        xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
         size = self.world_size
-        cells = yi * size + xi - (size + 1)
+        cells = yi * size
+        cells += xi
+        cells -= size + 1
         if self._inland <= min(pose.x, pose.y) and max(pose.x, pose.y) <= size - self._inland:
-            return cells.astype(np.int64), None
-        kept = ((xi - 1).astype(np.uint32) < size) & ((yi - 1).astype(np.uint32) < size)
-        return cells[kept].astype(np.int64), kept
+            return cells, None
+        xi -= 1
+        yi -= 1
+        return cells, (xi.astype(np.uint64) < size) & (yi.astype(np.uint64) < size)
 
     def _locate_rocks(self, rock: np.ndarray, terrain: np.ndarray, first_row: int, to_ground: np.ndarray,
                       pose: Pose, perception: Perception) -> None:
@@ -544,12 +549,18 @@ class WorldMap:
         self.size = size
         self.mapping = mapping or MappingConfig(world_size=size)
         # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
-        self._planes = np.zeros((3, size, size), np.float32)
+        # Both evidence sets in one array, so that a frame's votes land in both with one scatter.
+        self._all_planes = np.zeros((6, size, size), np.float32)
+        self._planes, self._drive_planes = self._all_planes[:3], self._all_planes[3:]
         self._evidence = self._planes.transpose(1, 2, 0)
-        self._drive_planes = np.zeros((3, size, size), np.float32)
+        cells = size * size
+        # Flat offsets of the planes a vote lands in: navigable of both sets, then obstacle of both.
+        self._vote_planes = np.array([[2 * cells], [5 * cells], [0], [3 * cells]], np.int64)
+        self._law: tuple[MappingConfig, np.ndarray, np.ndarray] | None = None  # _vote_law()'s cache
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
         self._redraw_all = False
+        self._ground_cells: int | None = 0  # ground_cells(), kept up to date by add(); None: count anew
         self.rocks: list[LocatedRock] = []
         self._located: list[LocatedRock] | None = None  # located_rocks(), until the next sighting
 
@@ -559,6 +570,7 @@ class WorldMap:
         :meth:`image` is redrawn whole, since the caller may have written. Readers that need no
         redraw use :attr:`votes`."""
         self._redraw_all = True
+        self._ground_cells = None
         return self._evidence
 
     @property
@@ -571,27 +583,51 @@ class WorldMap:
     def add(self, perception: Perception) -> None:
         """Accumulate one frame's evidence and merge its rock sightings."""
         nav_cells, obs_cells = perception.nav_cells, perception.obs_cells
-        parts = [cells for cells in (nav_cells, obs_cells) if cells.size]
-        if parts:
+        if nav_cells.size or obs_cells.size:
             # Count within the span of cells this frame touches, not the whole map.
-            low = min(int(cells.min()) for cells in parts)
-            high = max(int(cells.max()) for cells in parts) + 1
+            if not obs_cells.size:
+                low, high = int(nav_cells.min()), int(nav_cells.max()) + 1
+            elif not nav_cells.size:
+                low, high = int(obs_cells.min()), int(obs_cells.max()) + 1
+            else:
+                low = int(min(nav_cells.min(), obs_cells.min()))
+                high = int(max(nav_cells.max(), obs_cells.max())) + 1
             nav = np.bincount(nav_cells - low, minlength=high - low)
-            obs = np.bincount(obs_cells - low, minlength=high - low)
-            total = nav + obs
+            total = np.bincount(obs_cells - low, minlength=high - low)
+            total += nav
             seen = np.flatnonzero(total)
             share = nav[seen] / total[seen]
             cells = seen + low
-            m = self.mapping
+            falloff, weights = self._vote_law()
             distance = self._distance(cells, perception.origin)
-            for planes, weight, scale in ((self._planes, m.obstacle_weight, m.vote_range),
-                                          (self._drive_planes, m.drive_obstacle_weight, m.drive_vote_range)):
-                vote = 1.0 if distance is None or scale <= 0 else np.exp(distance * (-1.0 / scale))
-                planes[2].reshape(-1)[cells] += vote * share
-                planes[0].reshape(-1)[cells] += weight * vote * (1.0 - share)
-            self._draw(slice(low // self.size, (high - 1) // self.size + 1), rocks=False)
+            # Per evidence set, vote = exp(-distance / scale) (1 without an origin): navigable gets
+            # vote·share and obstacle weight·vote·(1 - share); all four planes in one scatter.
+            votes = np.empty((4, cells.size))
+            if distance is None:
+                votes[:2] = 1.0
+            else:
+                np.exp(np.multiply(falloff, distance, out=votes[:2]), out=votes[:2])
+            np.multiply(votes[:2], weights, out=votes[2:])
+            votes[2:] *= 1.0 - share
+            votes[:2] *= share
+            rows = slice(low // self.size, (high - 1) // self.size + 1)
+            band = self._planes[2, rows]
+            before = cv2.countNonZero(band) if self._ground_cells is not None else 0
+            self._all_planes.reshape(-1)[(cells + self._vote_planes).reshape(-1)] += votes.reshape(-1)
+            if self._ground_cells is not None:
+                self._ground_cells += cv2.countNonZero(band) - before
+            self._draw(rows, rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
+
+    def _vote_law(self) -> tuple[np.ndarray, np.ndarray]:
+        """(2, 1) columns for the reported and the drive evidence: -1 / vote scale (0 for no fading),
+        obstacle weight; rebuilt when :attr:`mapping` is replaced."""
+        if self._law is None or self._law[0] is not self.mapping:
+            m = self.mapping
+            falloff = [[-1.0 / scale if scale > 0 else 0.0] for scale in (m.vote_range, m.drive_vote_range)]
+            self._law = (m, np.array(falloff), np.array([[m.obstacle_weight], [m.drive_obstacle_weight]]))
+        return self._law[1], self._law[2]
 
     def _distance(self, cells: np.ndarray, origin: tuple[float, float] | None) -> np.ndarray | None:
         """[m] from the rover to each flat cell's centre (None without an origin): a vote weighs
@@ -636,6 +672,12 @@ class WorldMap:
     def rock_positions(self) -> list[tuple[float, float]]:
         """World (x, y) [m] of the located rocks (:meth:`located_rocks`)."""
         return [(r.x, r.y) for r in self.located_rocks()]
+
+    def ground_cells(self) -> int:
+        """Cells with any navigable evidence (``votes[..., 2] > 0``), counted as :meth:`add` votes."""
+        if self._ground_cells is None:
+            self._ground_cells = cv2.countNonZero(self._planes[2])
+        return self._ground_cells
 
     def navigable_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: navigable evidence > 0 and >= obstacle evidence."""

@@ -338,6 +338,35 @@ def test_map_image_drawn_frame_by_frame_is_the_whole_redraw_and_sees_direct_writ
     assert not world.image_with_navigable()[0].flags.writeable  # views of the live image, read-only
 
 
+def test_ground_cells_counted_frame_by_frame_match_a_whole_count(dataset_dir):
+    """WorldMap.ground_cells, kept up to date by add() from the band each frame votes in, equals
+    counting the navigable evidence anew, also after writes through ``evidence``."""
+    recording = read_recording(dataset_dir)
+    perceiver, world = Perceiver(CONFIG), WorldMap(200)
+    for frame in recording.frames[::7]:
+        world.add(perceiver.perceive(load_rgb(frame.image_path), Pose(frame.x, frame.y, frame.yaw,
+                                                                      frame.pitch, frame.roll)))
+        assert world.ground_cells() == np.count_nonzero(world.votes[..., 2])
+    assert world.ground_cells() > 500
+    world.evidence[0, 0, 2] = 1.0
+    assert world.ground_cells() == np.count_nonzero(world.votes[..., 2])
+    world.add(perceiver.perceive(load_rgb(recording.frames[0].image_path), Pose(0.5, 0.5, 45.0)))
+    assert world.ground_cells() == np.count_nonzero(world.votes[..., 2])
+
+
+def test_both_evidence_sets_get_their_own_law_from_one_update():
+    """One add() updates the reported and the drive evidence, each by its own weight and range."""
+    mapping = MappingConfig(world_size=40, obstacle_weight=1.1, vote_range=1.5, drive_obstacle_weight=0.3,
+                            drive_vote_range=0.0)
+    world, empty, cell = WorldMap(40, mapping), np.empty(0), 20 * 40 + 10  # centre (10.5, 20.5)
+    world.add(Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
+                         nav_cells=np.full(3, cell), obs_cells=np.full(1, cell), origin=(10.5, 17.5)))
+    near = math.exp(-3.0 / 1.5)
+    assert world.votes[20, 10, 2] == pytest.approx(0.75 * near) and world.votes[20, 10, 0] == pytest.approx(1.1 * 0.25 * near)
+    assert world.drive_evidence[20, 10, 2] == pytest.approx(0.75) and world.drive_evidence[20, 10, 0] == pytest.approx(0.3 * 0.25)
+    assert np.count_nonzero(world.votes) == np.count_nonzero(world.drive_evidence) == 2
+
+
 def test_map_brightness_grows_with_evidence_up_to_map_full_votes():
     world = WorldMap(10, MappingConfig(world_size=10))
     votes = [0.01, MAP_FULL_VOTES[2] / 2, MAP_FULL_VOTES[2], 10 * MAP_FULL_VOTES[2]]
