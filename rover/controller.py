@@ -143,6 +143,8 @@ class Controller:
         self.last_command, self.last_perception = command, perception
         if not state.sample_positions:
             state.sample_positions = tuple(zip(telemetry.samples_x, telemetry.samples_y))
+        if command.pickup:
+            return encode_command(command, culture=telemetry.culture)  # a pickup carries no insets
         worldmap_image, navigable = state.worldmap.image_with_navigable()
         inset1, inset2 = self.insets.render(
             worldmap_image, perception.vision_image, mission_time=now, detections=state.rocks_located,

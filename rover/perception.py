@@ -733,7 +733,7 @@ class WorldMap:
         obs, rock, nav = (plane[rows] for plane in self._planes)
         image = self._image[rows]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
-        image[..., 0] = cv2.bitwise_and(_scaled(obs, MAP_FULL_VOTES[0]), cv2.bitwise_not(nav_wins))
+        image[..., 0] = cv2.subtract(_scaled(obs, MAP_FULL_VOTES[0]), nav_wins)  # 0 where nav_wins is 255
         navigable = cv2.bitwise_and(_scaled(nav, MAP_FULL_VOTES[2]),
                                     cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
         image[..., 2] = navigable

@@ -342,9 +342,10 @@ def encode_telemetry(*, steering_angle: float, throttle: float, brake: float, sp
 
 
 def _command_number(name: str, value: float, culture: str) -> str:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"command {name}: expected a number, got {type(value).__name__}")
-    value = float(value)
+    if type(value) is not float:  # what the decision sends; anything else is checked (an ABC check costs ~1 us)
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            raise ValueError(f"command {name}: expected a number, got {type(value).__name__}")
+        value = float(value)
     if not math.isfinite(value) or abs(value) > MAX_ABS_VALUE:
         raise ValueError(f"command {name}: refusing to send {value} (non-finite or beyond {MAX_ABS_VALUE:g})")
     text = f"{value:.4f}"

@@ -128,6 +128,7 @@ class InsetRenderer:
         self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
         self._lines: dict[tuple[str, int], np.ndarray] = {}  # (text, inset width) -> _line_raster
         self._metric_lines: dict[tuple[str, int], np.ndarray] = {}
+        self._located: tuple[tuple, int, np.ndarray] | None = None  # ((detections, samples), count, mask)
         if prerender_metrics and self.truth is not None:
             width = self.truth.shape[1]
             for label, tenths in itertools.product(("Mapped", "Fidelity"), range(1001)):
@@ -170,6 +171,14 @@ class InsetRenderer:
             np.bitwise_or(strip, mask[:len(strip)], out=strip)
         return plot
 
+    def _located_samples(self, detections: tuple, samples: Sequence[tuple[float, float]]) -> tuple[int, np.ndarray]:
+        """(count, :func:`located_samples`), kept while the detections and samples stay the same
+        (they change a few times a mission, and are asked for every frame)."""
+        if self._located is None or self._located[0] != (detections, samples):
+            mask = located_samples(detections, samples)
+            self._located = ((detections, samples), int(np.count_nonzero(mask)), mask)
+        return self._located[1], self._located[2]
+
     def _line_mask(self, text: str, width: int) -> np.ndarray:
         key = (text, width)
         mask = self._metric_lines.get(key)
@@ -189,11 +198,10 @@ class InsetRenderer:
         ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
         fidelity and mapped are shown only with a ground truth; ``navigable`` as for :meth:`metrics`.
         """
-        located_mask = located_samples(detections, samples)
+        located, located_mask = self._located_samples(tuple(detections), samples)
         metrics = self.metrics(worldmap_image, navigable)
         inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=metrics,
-                             located=int(located_mask.sum()), collected=collected, samples=samples,
-                             located_mask=located_mask)
+                             located=located, collected=collected, samples=samples, located_mask=located_mask)
         return encode_jpeg_b64(inset1), encode_jpeg_b64(inset_image2(vision_image))
 
 
