@@ -87,9 +87,10 @@ _CULTURE_NUMBER = re.compile(
 )
 
 
-# The form the simulator actually sends (N4 below 1000, N2): parsed by float() directly,
-# skipping the culture regex; everything else takes the general path.
-_PLAIN_DECIMAL = re.compile(r"[+-]?\d+\.\d+", re.ASCII)
+# The forms the simulator actually sends (N4 below 1000, N2, and the flags' and counts' bare
+# integers): parsed by float() directly, skipping the culture regex (which reads them alike);
+# everything else takes the general path.
+_PLAIN_DECIMAL = re.compile(r"[+-]?\d+(?:\.\d+)?", re.ASCII)
 
 
 def parse_number(text: str) -> float:
