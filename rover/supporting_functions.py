@@ -171,7 +171,7 @@ class InsetRenderer:
             np.bitwise_or(strip, mask[:len(strip)], out=strip)
         return plot
 
-    def _located_samples(self, detections: tuple, samples: Sequence[tuple[float, float]]) -> tuple[int, np.ndarray]:
+    def _located_samples(self, detections: tuple, samples: tuple) -> tuple[int, np.ndarray]:
         """(count, :func:`located_samples`), kept while the detections and samples stay the same
         (they change a few times a mission, and are asked for every frame)."""
         if self._located is None or self._located[0] != (detections, samples):
@@ -198,7 +198,7 @@ class InsetRenderer:
         ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
         fidelity and mapped are shown only with a ground truth; ``navigable`` as for :meth:`metrics`.
         """
-        located, located_mask = self._located_samples(tuple(detections), samples)
+        located, located_mask = self._located_samples(tuple(detections), tuple(samples))
         metrics = self.metrics(worldmap_image, navigable)
         inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=metrics,
                              located=located, collected=collected, samples=samples, located_mask=located_mask)

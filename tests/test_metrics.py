@@ -135,3 +135,17 @@ def test_prerendered_metric_lines_are_the_lines_putText_draws():
     for mission_time in (0.0, 12.3, 456.7):
         assert np.array_equal(prerendered.inset1(image, mission_time=mission_time, metrics=prerendered.metrics(image)),
                               plain.inset1(image, mission_time=mission_time, metrics=plain.metrics(image)))
+
+
+def test_a_renderer_reused_frame_after_frame_follows_the_detections():
+    """The renderer keeps the located samples while the detections stay the same; its insets
+    equal a fresh renderer's as detections come, stay and change."""
+    image, vision = np.zeros((200, 200, 3), np.uint8), np.zeros((160, 320, 3), np.uint8)
+    samples = ((20.0, 30.0), (120.5, 80.2))
+    reused = InsetRenderer()
+    for detections in ([], [(20.5, 31.0)], [(20.5, 31.0)], [(20.5, 31.0), (121.0, 80.0)], [(50.0, 50.0)]):
+        assert reused.render(image, vision, detections=detections, samples=samples) == \
+            InsetRenderer().render(image, vision, detections=detections, samples=samples)
+    inset = cv2.imdecode(np.frombuffer(base64.b64decode(reused.render(
+        image, vision, detections=[(20.5, 31.0)], samples=samples)[0]), np.uint8), cv2.IMREAD_COLOR)
+    assert inset[199 - 30, 20].min() > 200  # the located sample's white square, north-up
