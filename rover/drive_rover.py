@@ -205,6 +205,10 @@ class DriveServer:
         line = self.controller.poll_status_line()
         if line is not None:
             log.info("%s", line)
+        # The reply waits in engine.io's queue for its writer greenlet, which runs only when this one
+        # blocks. The simulator keeps two telemetry in flight, so the next one is usually waiting
+        # already: without this yield its whole handling would pass before this reply left.
+        eventlet.sleep(0)
 
     def _record(self, telemetry, payload: dict) -> None:
         try:

@@ -37,6 +37,7 @@ import struct
 import time
 
 import numpy as np
+import orjson
 import websocket
 
 log = logging.getLogger(__name__)
@@ -79,6 +80,20 @@ def text_frames(payload: bytes, fragment_bytes: int, mask_keys: bytes) -> bytes:
         parts.append(mask_keys[4 * index:4 * index + 4])
         parts.append(masked[index, :length].tobytes())
     return b"".join(parts)
+
+
+def event_json(name: str, payload: object) -> str:
+    """``[name, payload]`` as compact JSON, non-ASCII as is (``json.dumps(..., separators=(",", ":"),
+    ensure_ascii=False)``). A flat dict of strings, as every telemetry is, goes through orjson,
+    whose text for strings is the same to the byte and 15 times quicker; anything else (numbers,
+    whose spelling differs) through the standard library."""
+    if type(name) is str and type(payload) is dict and all(
+            type(key) is str and type(value) is str for key, value in payload.items()):
+        try:
+            return orjson.dumps([name, payload]).decode()
+        except orjson.JSONEncodeError:  # a lone surrogate: the standard library writes it as it is
+            pass
+    return json.dumps([name, payload], separators=(",", ":"), ensure_ascii=False)
 
 
 def client_frame(opcode: int, payload: bytes, fin: bool = True, masked: bool = True, rsv: int = 0) -> bytes:
@@ -152,7 +167,7 @@ class LegacyClient:
 
     def send_event(self, name: str, payload: object) -> None:
         """Emit ``42[name, payload]`` (compact JSON) as the simulator does, fragmented."""
-        self.send_text("42" + json.dumps([name, payload], separators=(",", ":"), ensure_ascii=False))
+        self.send_text("42" + event_json(name, payload))
 
     def send_text(self, text: str) -> None:
         """Send one text message, split into masked fragments of ``fragment_bytes`` when longer.

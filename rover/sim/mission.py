@@ -48,7 +48,7 @@ HOME_RADIUS = 3.0  # [m] "returned home": stopped this close to the start
 STUCK_PROGRESS = 0.1  # [m] less progress than this while asking to move counts as stuck ...
 STUCK_TURN = 10.0  # [deg] ... unless the heading has turned by this much
 STUCK_EVENT_S = 3.0  # [s] a stuck span this long counts as one stuck event
-MAP_POLL_S = 2.0  # [s] simulated time between map fetches for the progress bar
+MAP_POLL_S = 1.0  # [s] wall time between map fetches for the progress bar (each costs both processes ~2 ms)
 TRAIL_STEP_M = 0.3  # [m] travel between the video trail's points
 
 
@@ -381,11 +381,11 @@ def run_mission(options: MissionOptions) -> dict:
             if now >= progress["next_video"]:
                 video.add(sim.last_frame, drive.map(), drive.snapshot(), frame_info, tracker)
                 progress["next_video"] = (math.floor(now / FRAME_INTERVAL) + 1) * FRAME_INTERVAL
-        if now >= progress["next_map"]:
+        if options.progress and time.monotonic() >= progress["next_map"]:
             metrics = map_metrics(drive.map(), world.ground_truth)
             bar.set_postfix(mapped=f"{metrics.mapped_pct:.0f}%",
                             samples=f"{frame_info['samples_collected']}/{frame_info['samples_total']}")
-            progress["next_map"] = now + MAP_POLL_S
+            progress["next_map"] = time.monotonic() + MAP_POLL_S
         bar.update(int(now) - bar.n)
         body = frame_info["body"]
         home = (frame_info["samples_collected"] == frame_info["samples_total"]
