@@ -15,6 +15,7 @@ import binascii
 import logging
 import os
 import signal
+import socket
 import threading
 import warnings
 from datetime import datetime
@@ -49,6 +50,8 @@ from rover.sio_compat import (  # noqa: E402
 
 log = logging.getLogger(__name__)
 
+SEND_BUFFER_BYTES = 128 * 1024  # per connection (Linux reserves twice this): a dozen replies, many dashboard updates
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", help="address to listen on (default: server.host, 127.0.0.1)")
@@ -82,6 +85,13 @@ def run(args: argparse.Namespace) -> int:
                     files, max_connections, config.server.max_connections)
     try:  # a second server must fail, not share; the backlog absorbs a burst of connections
         listener = eventlet.listen((host, port), reuse_port=False, backlog=1024)
+        if listener.family in (socket.AF_INET, socket.AF_INET6):
+            # Accepted sockets inherit both. Without TCP_NODELAY Nagle holds a reply written while the
+            # previous one is unacknowledged, and the simulator's delayed ACK stalled such a reply up to
+            # 40 ms. A bounded send buffer keeps a client that does not read from parking megabytes of
+            # replies in the kernel, so it shows as send_queue_limit packets waiting for it.
+            listener.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     except OSError as exc:
         log.error("cannot listen on %s:%d: %s", host, port, exc)
         if recorder is not None:
