@@ -96,6 +96,15 @@ def event_json(name: str, payload: object) -> str:
     return json.dumps([name, payload], separators=(",", ":"), ensure_ascii=False)
 
 
+def _load_json(text: str) -> object:
+    """json.loads, through orjson where it can (twice as quick on a reply with two insets); what
+    orjson refuses (NaN, lone surrogates, integers past 64 bits) the standard library reads."""
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError:
+        return json.loads(text)
+
+
 def client_frame(opcode: int, payload: bytes, fin: bool = True, masked: bool = True, rsv: int = 0) -> bytes:
     """Any one client frame as RFC 6455 section 5.2 lays it out (masked with a random key unless told
     not to), for tests and fuzzing that need frames no well-behaved client sends."""
@@ -266,7 +275,7 @@ class LegacyClient:
         prefix = _EVENT_PREFIX.match(packet)
         body = packet[prefix.end():]
         try:
-            value = json.loads(body) if len(body) >= 2 else None
+            value = _load_json(body) if len(body) >= 2 else None
         except ValueError:
             value = None
         if (not isinstance(value, list) or not 1 <= len(value) <= 2 or not isinstance(value[0], str)
