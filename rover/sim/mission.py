@@ -48,7 +48,7 @@ HOME_RADIUS = 3.0  # [m] "returned home": stopped this close to the start
 STUCK_PROGRESS = 0.1  # [m] less progress than this while asking to move counts as stuck ...
 STUCK_TURN = 10.0  # [deg] ... unless the heading has turned by this much
 STUCK_EVENT_S = 3.0  # [s] a stuck span this long counts as one stuck event
-MAP_POLL_S = 1.0  # [s] wall time between map fetches for the progress bar (each costs both processes ~2 ms)
+MAP_POLL_S = 1.0  # [s] wall time between map fetches for the progress bar (a fetch: ~0.9 ms CPU here, ~1.5 ms in rover drive)
 TRAIL_STEP_M = 0.3  # [m] travel between the video trail's points
 
 
