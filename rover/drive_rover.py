@@ -15,6 +15,7 @@ import binascii
 import logging
 import os
 import signal
+import socket
 import threading
 import warnings
 from datetime import datetime
@@ -48,6 +49,8 @@ from rover.sio_compat import (  # noqa: E402
 from rover.supporting_functions import load_ground_truth  # noqa: E402
 
 log = logging.getLogger(__name__)
+
+SEND_BUFFER_BYTES = 128 * 1024  # per connection (Linux reserves twice this): a dozen replies, many dashboard updates
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
                     files, max_connections, config.server.max_connections)
     try:  # a second server must fail, not share; the backlog absorbs a burst of connections
         listener = eventlet.listen((host, port), reuse_port=False, backlog=1024)
+        if listener.family in (socket.AF_INET, socket.AF_INET6):
+            # Accepted sockets inherit both. Without TCP_NODELAY Nagle holds a reply written while the
+            # previous one is unacknowledged, and the simulator's delayed ACK stalled such a reply up to
+            # 40 ms. A bounded send buffer keeps a client that does not read from parking megabytes of
+            # replies in the kernel, so it shows as send_queue_limit packets waiting for it.
+            listener.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     except OSError as exc:
         log.error("cannot listen on %s:%d: %s", host, port, exc)
         if recorder is not None:
@@ -191,6 +201,10 @@ class DriveServer:
         line = self.controller.poll_status_line()
         if line is not None:
             log.info("%s", line)
+        # The reply waits in engine.io's queue for its writer greenlet, which runs only when this one
+        # blocks. The simulator keeps two telemetry in flight, so the next one is usually waiting
+        # already: without this yield its whole handling would pass before this reply left.
+        eventlet.sleep(0)
 
     def _record(self, telemetry, payload: dict) -> None:
         try:
