@@ -153,6 +153,13 @@ class MappingConfig:
     # votes). A pitch error of 1 deg moves ground seen r m away by about r^2 / 12 m (camera 0.21 m
     # up), so near ground is placed sharply and far ground is smeared across the walls' feet.
     vote_range: float = 1.5
+    # A cell is floor in map_bw only when the whole of it is. With wall_part_share > 0 each cell's
+    # four 0.5 m quarters also gather votes (their floor share, faded as vote_range), and a cell is
+    # not navigable while any quarter's floor share is below wall_part_share: a quarter that is
+    # wall vetoes the cell however much of the rest is floor (0: off). On the six real recordings
+    # 0.09 with obstacle_weight 0.6 raised fidelity to >= 97.5% on each, but left Chesterfun 43 of
+    # the 47 cells its mapped target needs (README, "Perception on real recordings").
+    wall_part_share: float = 0.0
     # The same two for the evidence the decision plans paths and exploration on (decision's
     # passable_share and min_evidence read it): a path may cross a cell partly floor, and the
     # missions were tuned on these.
@@ -163,6 +170,8 @@ class MappingConfig:
         _require(0 < self.world_size <= MAX_WORLD_SIZE,
                  f"mapping.world_size must be within 1..{MAX_WORLD_SIZE}, got {self.world_size}")
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
+        _require(0 <= self.wall_part_share < 1,
+                 f"mapping.wall_part_share must be in [0, 1), got {self.wall_part_share}")
         _require(self.drive_vote_range >= 0, "mapping.drive_vote_range must not be negative")
         _require(0 < self.drive_obstacle_weight <= 4,
                  f"mapping.drive_obstacle_weight must be in (0, 4], got {self.drive_obstacle_weight}")

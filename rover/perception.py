@@ -103,6 +103,9 @@ class Perception:
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
     nav_cells: np.ndarray = field(default_factory=_empty_cells)  # flat world cell (y·size + x) per mapped point
     obs_cells: np.ndarray = field(default_factory=_empty_cells)
+    # flat 0.5 m quarter-cell (y2·2·size + x2) per mapped point, gathered only for mapping.wall_part_share
+    nav_parts: np.ndarray = field(default_factory=_empty_cells)
+    obs_parts: np.ndarray = field(default_factory=_empty_cells)
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
     origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
     viewpoint: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was taken
@@ -315,7 +318,11 @@ class Perceiver:
 
     def __init__(self, config: PerceptionConfig, mapping: MappingConfig | None = None):
         self.config = config
-        self.world_size = (mapping or MappingConfig()).world_size
+        mapping = mapping or MappingConfig()
+        self.world_size = mapping.world_size
+        # With mapping.wall_part_share the points are placed in 0.5 m units: truncated they give the
+        # quarter-cells, and halved by a shift the cells (doubling a float is exact: the same cells).
+        self._parts = mapping.wall_part_share > 0
         self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
         self._rock = (np.array(config.rock_low, np.uint8), np.array(config.rock_high, np.uint8))
         self._td_to_ground = top_down_to_ground(config)
@@ -332,6 +339,8 @@ class Perceiver:
         lattice[::stride, ::stride] = True
         self._lattice = np.flatnonzero(lattice & (dists <= config.map_range))
         self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
+        if self._parts:
+            self._lattice_points *= np.complex64(2.0)
         # Beyond this distance from every map edge [m], every lattice point lies on the map.
         self._inland = config.map_range + 1.0
         near = max(float(forward.min()), config.camera_forward + 0.05)
@@ -404,20 +413,23 @@ class Perceiver:
             perception.mapped = True
             perception.origin = (pose.x, pose.y)
             classes = flat.take(self._lattice)
-            cells, on_map = self._world_cells(pose)
+            cells, parts, on_map = self._world_cells(pose)
             navigable, obstacle = classes == NAVIGABLE, classes == OBSTACLE
             if on_map is not None:
                 navigable &= on_map
                 obstacle &= on_map
             perception.nav_cells = cells[navigable]
             perception.obs_cells = cells[obstacle]
+            if parts is not None:
+                perception.nav_parts, perception.obs_parts = parts[navigable], parts[obstacle]
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
             self._locate_rocks(rock, terrain, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, pose: Pose) -> tuple[np.ndarray, np.ndarray | None]:
-        """(flat world cell y·size + x of every lattice point, which of them lie on the map; None when
-        all do, as for any rover more than map_range + 1 m inside the map).
+    def _world_cells(self, pose: Pose) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """(flat world cell y·size + x of every lattice point, their flat 0.5 m quarter-cells on the
+        (2·size)² grid or None when mapping.wall_part_share is off, which of them lie on the map; None
+        when all do, as for any rover more than map_range + 1 m inside the map).
 
         :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
         for anything above -1 m (and lands at most at -1 below: off-map either way). All lattice
@@ -425,17 +437,26 @@ class Perceiver:
         """
         yaw = math.radians(pose.yaw)
         world = self._lattice_points * np.complex64(complex(math.cos(yaw), math.sin(yaw)))
-        world += np.complex64(complex(pose.x + 1.0, pose.y + 1.0))
-        xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
-        size = self.world_size
+        size, parts = self.world_size, None
+        if self._parts:  # 2·(world + 1 m) truncated is floor(2·world) + 2 on the map
+            world += np.complex64(complex(2.0 * (pose.x + 1.0), 2.0 * (pose.y + 1.0)))
+            xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
+            parts = yi * (2 * size)
+            parts += xi
+            parts -= 4 * size + 2
+            xi >>= 1  # floor(x2 / 2): the cell holding the quarter (off-map points stay off-map)
+            yi >>= 1
+        else:
+            world += np.complex64(complex(pose.x + 1.0, pose.y + 1.0))
+            xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
         cells = yi * size
         cells += xi
         cells -= size + 1
         if self._inland <= min(pose.x, pose.y) and max(pose.x, pose.y) <= size - self._inland:
-            return cells, None
+            return cells, parts, None
         xi -= 1
         yi -= 1
-        return cells, (xi.astype(np.uint64) < size) & (yi.astype(np.uint64) < size)
+        return cells, parts, (xi.astype(np.uint64) < size) & (yi.astype(np.uint64) < size)
 
     def _locate_rocks(self, rock: np.ndarray, terrain: np.ndarray, first_row: int, to_ground: np.ndarray,
                       pose: Pose, perception: Perception) -> None:
@@ -537,6 +558,10 @@ class WorldMap:
     navigable evidence is positive and at least its obstacle evidence; obstacle when obstacle
     evidence is larger; unknown when neither channel has evidence.
 
+    With mapping.wall_part_share > 0 the same votes are also gathered per 0.5 m quarter-cell
+    (:attr:`part_evidence`), and a cell with a quarter whose floor share is below wall_part_share is
+    not navigable (map_bw counts a cell as floor only when the whole of it is).
+
     The decision plans on a second set of the same evidence, :attr:`drive_evidence`, weighed and
     faded by its own mapping.drive_* law.
 
@@ -549,13 +574,19 @@ class WorldMap:
         self.size = size
         self.mapping = mapping or MappingConfig(world_size=size)
         # Stored channel-first so each channel is contiguous; ``evidence`` is the (size, size, 3) view.
-        # Both evidence sets in one array, so that a frame's votes land in both with one scatter.
-        self._all_planes = np.zeros((6, size, size), np.float32)
-        self._planes, self._drive_planes = self._all_planes[:3], self._all_planes[3:]
-        self._evidence = self._planes.transpose(1, 2, 0)
+        # Both evidence sets (and the quarter-cells' obstacle and navigable evidence on the (2·size)²
+        # grid, for wall_part_share only) in one buffer, so that a frame's votes land with one scatter.
         cells = size * size
-        # Flat offsets of the planes a vote lands in: navigable of both sets, then obstacle of both.
+        parts = self.mapping.wall_part_share > 0
+        self._store = np.zeros(6 * cells + (8 * cells if parts else 0), np.float32)
+        self._all_planes = self._store[:6 * cells].reshape(6, size, size)
+        self._planes, self._drive_planes = self._all_planes[:3], self._all_planes[3:]
+        self._part_planes = self._store[6 * cells:].reshape(2, 2 * size, 2 * size) if parts else None
+        self._evidence = self._planes.transpose(1, 2, 0)
+        # Flat offsets of the planes a vote lands in: navigable of both sets, then obstacle of both;
+        # then a quarter's navigable and obstacle.
         self._vote_planes = np.array([[2 * cells], [5 * cells], [0], [3 * cells]], np.int64)
+        self._part_offsets = np.array([[10 * cells], [6 * cells]], np.int64)
         self._law: tuple[MappingConfig, np.ndarray, np.ndarray] | None = None  # _vote_law()'s cache
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
@@ -582,38 +613,35 @@ class WorldMap:
 
     def add(self, perception: Perception) -> None:
         """Accumulate one frame's evidence and merge its rock sightings."""
-        nav_cells, obs_cells = perception.nav_cells, perception.obs_cells
-        if nav_cells.size or obs_cells.size:
-            # Count within the span of cells this frame touches, not the whole map.
-            if not obs_cells.size:
-                low, high = int(nav_cells.min()), int(nav_cells.max()) + 1
-            elif not nav_cells.size:
-                low, high = int(obs_cells.min()), int(obs_cells.max()) + 1
-            else:
-                low = int(min(nav_cells.min(), obs_cells.min()))
-                high = int(max(nav_cells.max(), obs_cells.max())) + 1
-            nav = np.bincount(nav_cells - low, minlength=high - low)
-            total = np.bincount(obs_cells - low, minlength=high - low)
-            total += nav
-            seen = np.flatnonzero(total)
-            share = nav[seen] / total[seen]
-            cells = seen + low
+        shares = _floor_shares(perception.nav_cells, perception.obs_cells)
+        if shares is not None:
+            cells, share, low, high = shares
             falloff, weights = self._vote_law()
             distance = self._distance(cells, perception.origin)
+            part_shares = None
+            if self._part_planes is not None:
+                part_shares = _floor_shares(perception.nav_parts, perception.obs_parts)
+            n, m = cells.size, 0 if part_shares is None else part_shares[0].size
             # Per evidence set, vote = exp(-distance / scale) (1 without an origin): navigable gets
-            # vote·share and obstacle weight·vote·(1 - share); all four planes in one scatter.
-            votes = np.empty((4, cells.size))
+            # vote·share and obstacle weight·vote·(1 - share); all four planes (and the quarters'
+            # two) in one scatter.
+            votes, index = np.empty(4 * n + 2 * m), np.empty(4 * n + 2 * m, np.int64)
+            cell_votes = votes[:4 * n].reshape(4, n)
             if distance is None:
-                votes[:2] = 1.0
+                cell_votes[:2] = 1.0
             else:
-                np.exp(np.multiply(falloff, distance, out=votes[:2]), out=votes[:2])
-            np.multiply(votes[:2], weights, out=votes[2:])
-            votes[2:] *= 1.0 - share
-            votes[:2] *= share
+                np.exp(np.multiply(falloff, distance, out=cell_votes[:2]), out=cell_votes[:2])
+            np.multiply(cell_votes[:2], weights, out=cell_votes[2:])
+            cell_votes[2:] *= 1.0 - share
+            cell_votes[:2] *= share
+            np.add(cells, self._vote_planes, out=index[:4 * n].reshape(4, n))
+            if m:
+                self._part_votes(part_shares, perception.origin, falloff[0, 0], votes[4 * n:].reshape(2, m),
+                                 index[4 * n:].reshape(2, m))
             rows = slice(low // self.size, (high - 1) // self.size + 1)
             band = self._planes[2, rows]
             before = cv2.countNonZero(band) if self._ground_cells is not None else 0
-            self._all_planes.reshape(-1)[(cells + self._vote_planes).reshape(-1)] += votes.reshape(-1)
+            self._store[index] += votes
             if self._ground_cells is not None:
                 self._ground_cells += cv2.countNonZero(band) - before
             self._draw(rows, rocks=False)
@@ -636,6 +664,43 @@ class WorldMap:
             return None
         dy, dx = np.divmod(cells, self.size)
         return np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
+
+    def _part_votes(self, shares: tuple[np.ndarray, np.ndarray, int, int], origin: tuple[float, float] | None,
+                    falloff: float, votes: np.ndarray, index: np.ndarray) -> None:
+        """Fill (2, quarters) votes and their flat indices into the store: a quarter's navigable
+        evidence gets vote·share and its obstacle evidence vote·(1 - share), faded as the cells' votes."""
+        parts, share, _, _ = shares
+        if origin is None:
+            votes[0] = 1.0
+        else:
+            dy, dx = np.divmod(parts, 2 * self.size)
+            np.exp(np.hypot(dx * 0.5 + (0.25 - origin[0]), dy * 0.5 + (0.25 - origin[1])) * falloff, out=votes[0])
+        np.multiply(votes[0], 1.0 - share, out=votes[1])
+        votes[0] *= share
+        np.add(parts, self._part_offsets, out=index)
+
+    @property
+    def part_evidence(self) -> np.ndarray | None:
+        """(2·size, 2·size, 2) float32 obstacle and navigable evidence per 0.5 m quarter-cell (row = 2·y),
+        read-only; None unless mapping.wall_part_share is set."""
+        if self._part_planes is None:
+            return None
+        view = self._part_planes.transpose(1, 2, 0).view()
+        view.flags.writeable = False
+        return view
+
+    def _walled(self, rows: slice) -> np.ndarray | None:
+        """0/255 uint8 per cell of the rows: a quarter of it has a floor share below wall_part_share
+        (None when that rule is off)."""
+        if self._part_planes is None:
+            return None
+        share = self.mapping.wall_part_share
+        obs, nav = (plane[2 * rows.start:2 * rows.stop] for plane in self._part_planes)
+        # floor share < s  <=>  nav·(1 - s) < s·obs; never true of an unseen quarter
+        walled = cv2.compare(cv2.multiply(obs, share / (1.0 - share)), nav, cv2.CMP_GT)
+        # Any of a cell's 2x2 quarters: the larger of its two rows, then a pair of bytes read as one.
+        pairs = cv2.max(walled[0::2], walled[1::2])
+        return cv2.compare(pairs.view(np.uint16), 0, cv2.CMP_NE)
 
     def add_rock(self, x: float, y: float, viewpoint: tuple[float, float] | None = None) -> None:
         """Merge a sighting [m], taken with the rover at ``viewpoint`` (world x, y [m]; None: unknown),
@@ -680,9 +745,12 @@ class WorldMap:
         return self._ground_cells
 
     def navigable_mask(self) -> np.ndarray:
-        """(size, size) bool, row = y: navigable evidence > 0 and >= obstacle evidence."""
+        """(size, size) bool, row = y: navigable evidence > 0 and >= obstacle evidence (and, with
+        mapping.wall_part_share, no quarter of the cell walled)."""
         obs, _, nav = self._planes
-        return (nav > 0) & (nav >= obs)
+        mask = (nav > 0) & (nav >= obs)
+        walled = self._walled(slice(0, self.size))
+        return mask if walled is None else mask & (walled == 0)
 
     def obstacle_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: obstacle evidence exceeds navigable evidence."""
@@ -733,6 +801,9 @@ class WorldMap:
         obs, rock, nav = (plane[rows] for plane in self._planes)
         image = self._image[rows]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
+        walled = self._walled(rows)
+        if walled is not None:
+            nav_wins = cv2.subtract(nav_wins, walled)  # 0/255 masks: nav_wins and not walled
         image[..., 0] = cv2.subtract(_scaled(obs, MAP_FULL_VOTES[0]), nav_wins)  # 0 where nav_wins is 255
         navigable = cv2.bitwise_and(_scaled(nav, MAP_FULL_VOTES[2]),
                                     cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
@@ -740,6 +811,25 @@ class WorldMap:
         self._navigable[rows] = navigable
         if rocks:
             image[..., 1] = cv2.bitwise_and(_scaled(rock, MAP_FULL_VOTES[1]), cv2.compare(rock, 0.0, cv2.CMP_GT))
+
+
+def _floor_shares(nav_cells: np.ndarray, obs_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int] | None:
+    """(the flat cells a frame saw, the share of each one's points that were floor, the span low..high
+    of cells counted) or None when it saw none; counted within that span, not the whole map."""
+    if not (nav_cells.size or obs_cells.size):
+        return None
+    if not obs_cells.size:
+        low, high = int(nav_cells.min()), int(nav_cells.max()) + 1
+    elif not nav_cells.size:
+        low, high = int(obs_cells.min()), int(obs_cells.max()) + 1
+    else:
+        low = int(min(nav_cells.min(), obs_cells.min()))
+        high = int(max(nav_cells.max(), obs_cells.max())) + 1
+    nav = np.bincount(nav_cells - low, minlength=high - low)
+    total = np.bincount(obs_cells - low, minlength=high - low)
+    total += nav
+    seen = np.flatnonzero(total)
+    return seen + low, nav[seen] / total[seen], low, high
 
 
 def _scaled(votes: np.ndarray, full: float) -> np.ndarray:

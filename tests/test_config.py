@@ -22,6 +22,8 @@ def test_shipped_defaults_round_trip_through_toml():
     ({"perception": {"rock_low": [200, 0, 0], "rock_high": [100, 255, 255]}}, "perception.rock_low"),
     ({"perception": {"terrain_high": [255, 255, 256]}}, "perception.terrain_high"),
     ({"nonsense": {}}, "nonsense"),
+    ({"mapping": {"wall_part_share": 1.0}}, "mapping.wall_part_share"),
+    ({"mapping": {"wall_part_share": -0.1}}, "mapping.wall_part_share"),
 ])
 def test_bad_values_name_the_key(document, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):

@@ -283,6 +283,41 @@ def test_obstacle_votes_are_weighted_against_navigable_ones():
     assert world.navigable_mask()[5, 2]  # 0.25 >= 0.225: a shadowed floor cell stays floor
 
 
+def test_a_walled_quarter_keeps_a_mostly_floor_cell_off_the_navigable_map():
+    """Cell (x 2, y 5) seen as floor in three quarters and as wall in its north-east one: three
+    quarters floor wins the cell's vote, but with wall_part_share the walled quarter vetoes it."""
+    empty = np.empty(0, np.int64)
+    cell, size = 5 * 10 + 2, 10
+    quarters = [(2 * 5 + dy) * 2 * size + 2 * 2 + dx for dy in (0, 1) for dx in (0, 1)]  # (y2, x2) in the cell
+    frame = Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
+                       nav_cells=np.full(30, cell), obs_cells=np.full(10, cell),
+                       nav_parts=np.repeat(quarters[:3], 10), obs_parts=np.full(10, quarters[3]), origin=(2.5, 2.0))
+    plain, vetoing = (WorldMap(size, MappingConfig(world_size=size, wall_part_share=share)) for share in (0.0, 0.09))
+    for world in (plain, vetoing):
+        world.add(frame)
+    assert plain.navigable_mask()[5, 2] and plain.part_evidence is None
+    assert not vetoing.navigable_mask()[5, 2] and vetoing.navigable_mask().sum() == 0
+    assert np.array_equal(navigable_cells(vetoing.image()), vetoing.navigable_mask())
+    assert vetoing.part_evidence[11, 5, 0] > 0 and vetoing.part_evidence[11, 5, 1] == 0
+    # the same quarter seen as mostly floor from nearer lifts the veto
+    vetoing.add(dataclasses.replace(frame, nav_parts=np.array(quarters * 10), obs_parts=empty, origin=(2.5, 4.5)))
+    assert vetoing.navigable_mask()[5, 2]
+    assert np.array_equal(navigable_cells(vetoing.image()), vetoing.navigable_mask())
+
+
+def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
+    """Every mapped point's 0.5 m quarter lies in its 1 m cell, for a rover inland and at the map's edge."""
+    config = MappingConfig(wall_part_share=0.09)
+    perceiver = Perceiver(CONFIG, config)
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    for pose in (Pose(100.3, 87.8, 31.0), Pose(3.2, 197.1, 300.0)):
+        perception = perceiver.perceive(image, pose)
+        for cells, parts in ((perception.nav_cells, perception.nav_parts), (perception.obs_cells, perception.obs_parts)):
+            assert cells.size == parts.size and cells.size > 0
+            y2, x2 = np.divmod(parts, 2 * config.world_size)
+            assert np.array_equal((y2 // 2) * config.world_size + x2 // 2, cells)
+
+
 def test_near_views_outvote_far_ones():
     """A cell seen as floor from 1.5 m stays floor against twice as many views from 12 m."""
     empty = np.empty(0)
@@ -319,11 +354,13 @@ def test_world_map_image_matches_masks_on_random_evidence():
     assert np.array_equal(same_image, image) and np.array_equal(navigable > 0, world.navigable_mask())
 
 
-def test_map_image_drawn_frame_by_frame_is_the_whole_redraw_and_sees_direct_writes(dataset_dir):
+@pytest.mark.parametrize("wall_part_share", [0.0, 0.09])
+def test_map_image_drawn_frame_by_frame_is_the_whole_redraw_and_sees_direct_writes(dataset_dir, wall_part_share):
     """The map image is redrawn only where a frame voted; after a replay of the dataset (and its
     rocks) it equals a redraw of the whole map, and a write through ``evidence`` shows at once."""
     recording = read_recording(dataset_dir)
-    perceiver, world = Perceiver(CONFIG), WorldMap(200)
+    mapping = MappingConfig(wall_part_share=wall_part_share)
+    perceiver, world = Perceiver(CONFIG, mapping), WorldMap(200, mapping)
     for frame in recording.frames[::3]:
         world.add(perceiver.perceive(load_rgb(frame.image_path), Pose(frame.x, frame.y, frame.yaw,
                                                                       frame.pitch, frame.roll)))
@@ -333,6 +370,7 @@ def test_map_image_drawn_frame_by_frame_is_the_whole_redraw_and_sees_direct_writ
     world.evidence  # any access may write: the next image is a whole redraw
     redrawn, renavigable = world.image_with_navigable()
     assert np.array_equal(drawn, redrawn) and np.array_equal(navigable, renavigable)
+    assert np.array_equal(navigable > 0, world.navigable_mask())
     world.evidence[5, 7, 2] = 1.0
     assert world.image()[5, 7, 2] > 0 and world.navigable_mask()[5, 7]
     assert not world.image_with_navigable()[0].flags.writeable  # views of the live image, read-only
