@@ -17,7 +17,7 @@ Each runs with OpenCV's threads set as its own program sets them: ours single-th
 baseline with OpenCV's default pool, as the starter runs. ``--same-threads`` runs both with
 the default pool instead.
 
-    python benchmarks/handler.py [--passes 3] [--data ../shared/udacity]
+    python benchmarks/handler.py [--passes 3] [--data ../shared/udacity] [--config FILE]
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import numpy as np
 from PIL import Image
 
 from rover import decision
-from rover.config import Config
+from rover.config import Config, load_config
 from rover.controller import Controller
 from rover.perception import Perceiver, Pose
 from rover.protocol import parse_telemetry
@@ -207,6 +207,7 @@ def main() -> int:
     parser.add_argument("--passes", type=int, default=3, help="passes over the dataset")
     parser.add_argument("--data", default=str(REPO.parent / "shared" / "udacity"))
     parser.add_argument("--same-threads", action="store_true", help="ours with OpenCV's default threads too")
+    parser.add_argument("--config", metavar="FILE", help="TOML file overlaid on the shipped defaults (ours only)")
     args = parser.parse_args()
     default_threads = cv2.getNumThreads()
     ours_threads = default_threads if args.same_threads else 1
@@ -215,7 +216,7 @@ def main() -> int:
     payloads = [payload(f, f.image_path.read_bytes()) for f in recording.frames]
     truth = cv2.imread(str(data / "calibration_images" / "map_bw.png"), cv2.IMREAD_GRAYSCALE)
     truth01 = (truth > 0).astype(np.uint8)
-    config = Config()
+    config = load_config(args.config)
     images = [cv2.cvtColor(cv2.imread(str(f.image_path)), cv2.COLOR_BGR2RGB) for f in recording.frames]
     poses = [Pose(f.x, f.y, f.yaw, f.pitch, f.roll) for f in recording.frames]
     ours_times, base_times, perceive_times, base_perceive_times = [], [], [], []

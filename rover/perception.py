@@ -587,6 +587,9 @@ class WorldMap:
         # then a quarter's navigable and obstacle.
         self._vote_planes = np.array([[2 * cells], [5 * cells], [0], [3 * cells]], np.int64)
         self._part_offsets = np.array([[10 * cells], [6 * cells]], np.int64)
+        if parts:  # [m] world x and y of every flat quarter-cell's centre: two takes instead of a divmod
+            dy, dx = np.divmod(np.arange(4 * cells), 2 * size)
+            self._quarter_centres = (dx * 0.5 + 0.25, dy * 0.5 + 0.25)
         self._law: tuple[MappingConfig, np.ndarray, np.ndarray] | None = None  # _vote_law()'s cache
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
@@ -618,27 +621,20 @@ class WorldMap:
             cells, share, low, high = shares
             falloff, weights = self._vote_law()
             distance = self._distance(cells, perception.origin)
-            part_shares = None
-            if self._part_planes is not None:
-                part_shares = _floor_shares(perception.nav_parts, perception.obs_parts)
-            n, m = cells.size, 0 if part_shares is None else part_shares[0].size
             # Per evidence set, vote = exp(-distance / scale) (1 without an origin): navigable gets
-            # vote·share and obstacle weight·vote·(1 - share); all four planes (and the quarters'
-            # two) in one scatter.
-            votes, index = np.empty(4 * n + 2 * m), np.empty(4 * n + 2 * m, np.int64)
-            cell_votes = votes[:4 * n].reshape(4, n)
+            # vote·share and obstacle weight·vote·(1 - share); all four planes in one scatter.
+            votes = np.empty((4, cells.size))
             if distance is None:
-                cell_votes[:2] = 1.0
+                votes[:2] = 1.0
             else:
-                np.exp(np.multiply(falloff, distance, out=cell_votes[:2]), out=cell_votes[:2])
-            np.multiply(cell_votes[:2], weights, out=cell_votes[2:])
-            cell_votes[2:] *= 1.0 - share
-            cell_votes[:2] *= share
-            np.add(cells, self._vote_planes, out=index[:4 * n].reshape(4, n))
-            if m:
-                self._part_votes(part_shares, perception.origin, falloff[0, 0], votes[4 * n:].reshape(2, m),
-                                 index[4 * n:].reshape(2, m))
+                np.exp(np.multiply(falloff, distance, out=votes[:2]), out=votes[:2])
+            np.multiply(votes[:2], weights, out=votes[2:])
+            votes[2:] *= 1.0 - share
+            votes[:2] *= share
             rows = slice(low // self.size, (high - 1) // self.size + 1)
+            index, votes = (cells + self._vote_planes).reshape(-1), votes.reshape(-1)
+            if self._part_planes is not None:  # the quarters' votes join the same scatter
+                index, votes = self._with_part_votes(perception, rows, falloff[0, 0], index, votes)
             band = self._planes[2, rows]
             before = cv2.countNonZero(band) if self._ground_cells is not None else 0
             self._store[index] += votes
@@ -665,19 +661,29 @@ class WorldMap:
         dy, dx = np.divmod(cells, self.size)
         return np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
 
-    def _part_votes(self, shares: tuple[np.ndarray, np.ndarray, int, int], origin: tuple[float, float] | None,
-                    falloff: float, votes: np.ndarray, index: np.ndarray) -> None:
-        """Fill (2, quarters) votes and their flat indices into the store: a quarter's navigable
-        evidence gets vote·share and its obstacle evidence vote·(1 - share), faded as the cells' votes."""
+    def _with_part_votes(self, perception: Perception, rows: slice, falloff: float, index: np.ndarray,
+                         votes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cells' flat store indices and votes followed by the quarters': a quarter's navigable
+        evidence gets vote·share and its obstacle evidence vote·(1 - share), faded as the cells' votes.
+        Counted over the quarter rows of the cells' rows (a point's quarter lies in its cell)."""
+        width = 4 * self.size  # a cell row's two quarter rows
+        shares = _floor_shares(perception.nav_parts, perception.obs_parts, (rows.start * width, rows.stop * width))
+        if shares is None:
+            return index, votes
         parts, share, _, _ = shares
-        if origin is None:
-            votes[0] = 1.0
+        fade = np.empty((2, parts.size))
+        if perception.origin is None:
+            fade[0] = 1.0
         else:
-            dy, dx = np.divmod(parts, 2 * self.size)
-            np.exp(np.hypot(dx * 0.5 + (0.25 - origin[0]), dy * 0.5 + (0.25 - origin[1])) * falloff, out=votes[0])
-        np.multiply(votes[0], 1.0 - share, out=votes[1])
-        votes[0] *= share
-        np.add(parts, self._part_offsets, out=index)
+            dx, dy = (centres.take(parts) - at for centres, at in zip(self._quarter_centres, perception.origin))
+            dx *= dx
+            dy *= dy
+            dx += dy
+            np.exp(np.sqrt(dx, out=dx) * falloff, out=fade[0])
+        np.multiply(fade[0], 1.0 - share, out=fade[1])
+        fade[0] *= share
+        return (np.concatenate((index, (parts + self._part_offsets).reshape(-1))),
+                np.concatenate((votes, fade.reshape(-1))))
 
     @property
     def part_evidence(self) -> np.ndarray | None:
@@ -813,12 +819,16 @@ class WorldMap:
             image[..., 1] = cv2.bitwise_and(_scaled(rock, MAP_FULL_VOTES[1]), cv2.compare(rock, 0.0, cv2.CMP_GT))
 
 
-def _floor_shares(nav_cells: np.ndarray, obs_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int] | None:
+def _floor_shares(nav_cells: np.ndarray, obs_cells: np.ndarray,
+                  span: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, int, int] | None:
     """(the flat cells a frame saw, the share of each one's points that were floor, the span low..high
-    of cells counted) or None when it saw none; counted within that span, not the whole map."""
+    of cells counted: ``span`` when known to hold them all) or None when it saw none; counted within
+    that span, not the whole map."""
     if not (nav_cells.size or obs_cells.size):
         return None
-    if not obs_cells.size:
+    if span is not None:
+        low, high = span
+    elif not obs_cells.size:
         low, high = int(nav_cells.min()), int(nav_cells.max()) + 1
     elif not nav_cells.size:
         low, high = int(obs_cells.min()), int(obs_cells.max()) + 1
@@ -828,7 +838,7 @@ def _floor_shares(nav_cells: np.ndarray, obs_cells: np.ndarray) -> tuple[np.ndar
     nav = np.bincount(nav_cells - low, minlength=high - low)
     total = np.bincount(obs_cells - low, minlength=high - low)
     total += nav
-    seen = np.flatnonzero(total)
+    seen = np.flatnonzero(total > 0)  # on a bool array: some 2.5x faster than on the counts
     return seen + low, nav[seen] / total[seen], low, high
 
 
