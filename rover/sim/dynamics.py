@@ -4,9 +4,10 @@ The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour
 reproduced analytically (sim-facts §8), so this model follows what was measured instead: drive,
 coasting and brake laws and a share of the kinematic bicycle's yaw rate (reached with a lag that
 grows with speed), all fitted on the real recordings (rover.sim.compare_dynamics), the speed caps,
-and the exact turn-in-place and fixed-turn rules read from the C# sources. Contact with walls and boulders is frictionless and
-pushes the body out of any penetration, as Unity's physics does (:func:`push_out`). :func:`transition` advances one
-physics step (0.02 s) and returns a new :class:`BodyState`; nothing is mutated.
+and the exact turn-in-place and fixed-turn rules read from the C# sources. Contact with walls and
+boulders is frictionless and pushes the body out of any penetration, as Unity's physics does
+(:func:`push_out`). :func:`transition` advances one physics step (0.02 s) and returns a new
+:class:`BodyState`; nothing is mutated.
 """
 
 from __future__ import annotations
@@ -43,18 +44,17 @@ class SimParams:
     # and 1.8-2.0 at brake 0.5 on the centre of mass (4 x 100 N m of brake torque would give 3.6 per unit).
     brake_gain: float = 4.5  # [m/s^2 per unit brake]
     brake_limit: float = 2.5  # [m/s^2]
-    # While the brake is on, its deceleration follows the law with a first-order lag (the tyre force builds
-    # as the wheels slow), and below brake_slide_speed (the origin's) any brake gives the limit: the wheels,
-    # of little inertia and spin, lock and the tyres slide. Frame to frame above 1 m/s the recordings
-    # decelerate 0.72 (law 0.98) at a brake's onset, 1.26 / 1.63 / 2.10 (law 1.45 / 2.32 / 2.67) while it
-    # ramps up to 0.35 / 0.65 / 0.95, 2.65 (2.68) at brake 1; below 1 m/s light brakes give 2-4.5 m/s^2.
-    # Released, the brakes stop at once (Unity zeroes the torques without motor input): letting the lag's
-    # tail act on after release took the worst braking p90 from 0.182 to 0.351. Braking rollouts, worst recording median / p90 [m/s]: 0.092 / 0.302 with
-    # neither; lag 0.045 / 0.06 / 0.08 / 0.1 s x slide 1.0 / 1.1 / 1.3 / 1.5 m/s x brake_hold_speed
-    # 0.35 / 0.5 gave 0.086 / 0.182 at (0.06, 1.3, 0.5), 0.082 / 0.198 at (0.08, 1.3, 0.5), 0.080 / 0.230
-    # at (0.06, 1.0, 0.5). Leave-one-out over the five braking recordings: the held-out one errs 0.037 /
-    # 0.107, 0.069 / 0.245, 0.082 / 0.142, 0.085 / 0.177, but 0.067 / 0.545 for hmirzaei when its absence
-    # lets the fit pick brake_hold_speed 0.35: keep that at 0.5.
+    # While the brake is on, its deceleration follows the law with a first-order lag (the tyre force builds as the
+    # wheels slow), and below brake_slide_speed (the origin's) any brake gives the limit: the wheels, of little
+    # inertia and spin, lock and the tyres slide. Frame to frame above 1 m/s the recordings decelerate 0.72 (law 0.98)
+    # at a brake's onset, 1.26 / 1.63 / 2.10 (law 1.45 / 2.32 / 2.67) while it ramps up to 0.35 / 0.65 / 0.95, 2.65
+    # (2.68) at brake 1; below 1 m/s light brakes give 2-4.5 m/s^2. Released, the brakes stop at once (Unity zeroes
+    # the torques without motor input): letting the lag's tail act on after release took the worst braking p90 from
+    # 0.182 to 0.351. Braking rollouts, worst recording median / p90 [m/s]: 0.092 / 0.302 with neither; lag 0.045 /
+    # 0.06 / 0.08 / 0.1 s x slide 1.0 / 1.1 / 1.3 / 1.5 m/s x brake_hold_speed 0.35 / 0.5 gave 0.086 / 0.182 at (0.06,
+    # 1.3, 0.5), 0.082 / 0.198 at (0.08, 1.3, 0.5), 0.080 / 0.230 at (0.06, 1.0, 0.5). Leave-one-out over the five
+    # braking recordings: the held-out one errs 0.037 / 0.107, 0.069 / 0.245, 0.082 / 0.142, 0.085 / 0.177, but 0.067
+    # / 0.545 for hmirzaei when its absence lets the fit pick brake_hold_speed 0.35: keep that at 0.5.
     brake_lag: float = 0.06  # [s] [E]
     brake_slide_speed: float = 1.3  # [m/s] [E]
     # Steering at speed turns less than the kinematic bicycle: observed / model 0.82-0.97 frame to frame
