@@ -247,6 +247,11 @@ class DecisionConfig:
     revisit_distance: float = 15.0  # [m] nearest old ground worth revisiting when samples are missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.drive_vote_range) below which a cell is unexplored
+    # [frames] obstacle evidence below which a cell counts as unexplored for the frontier: a wall's
+    # projection paints the ground around a bend as obstacle seen only from afar, so a side
+    # canyon's mouth touches this weak obstacle while a wall's foot touches wall seen up close
+    weak_obstacle_evidence: float = 6.0
+    mouth_radius: float = 10.0  # [m] frontier next to such ground this close to the rover is visited first
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
@@ -283,13 +288,14 @@ class DecisionConfig:
                     "stagnation_time", "frontier_retry", "wall_margin", "explore_radius", "search_radius",
                     "revisit_distance", "revisit_age", "lookahead", "path_bend", "camera_trust", "arrive_radius",
                     "replan_interval", "goal_timeout", "home_radius", "goal_blocked_limit", "impassable_ahead",
-                    "bridge_reach", "bridge_slow_radius",
+                    "bridge_reach", "bridge_slow_radius", "mouth_radius",
                     "return_by", "return_speed", "return_detour", "give_up_by")
         for name in positive:
             value = getattr(self, name)
             _require(value > 0, f"decision.{name} must be positive, got {value}")
         for name in ("throttle_gain", "brake", "brake_gain", "stop_distance", "rock_ignore_time", "wall_weight",
-                     "explored_radius", "stop_delay", "min_evidence"):
+                     "explored_radius", "stop_delay", "min_evidence",
+                     "weak_obstacle_evidence"):
             _require(getattr(self, name) >= 0, f"decision.{name} must not be negative")
         _require(0 <= self.turn_slowdown < 1, "decision.turn_slowdown must be within [0, 1)")
         _require(0 < self.bin_fill <= 1, "decision.bin_fill must be within (0, 1]")

@@ -668,14 +668,37 @@ def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.nda
 
     The second kind matters because walls hide what lies around a bend, and their projection
     paints that hidden ground as (weak) obstacle, so a canyon's continuation rarely shows up
-    as unknown on the map.
+    as unknown on the map. For the same reason obstacle seen only from afar (below
+    weak_obstacle_evidence) counts as unknown for the frontier: the mouth of a side canyon the
+    rover drove past touches it, a wall's foot touches wall seen up close.
     """
     cfg = s.config
     radius = cfg.search_radius if memory.fine_search else cfg.explore_radius
     unexplored = navigable & (planning.distance_to(memory.visited) > radius)
-    goals = planning.frontier_mask(navigable, known, 1) | unexplored
+    goals = planning.frontier_mask(navigable, known & ~_weak_obstacle(memory, s, navigable), 1) | unexplored
     goals = planning.drop_small_clusters(goals, min_cells) & np.isfinite(cost)
     return goals & ~planning.disk_mask(goals.shape, memory.finished_goals, cfg.explored_radius)
+
+
+def _weak_obstacle(memory: NavigationMemory, s: Situation, navigable: np.ndarray) -> np.ndarray:
+    """Cells not passable, not driven over, whose evidence is below weak_obstacle_evidence: unseen
+    ground, or obstacle seen only from afar (maybe a wall's projection over hidden floor)."""
+    return ~navigable & ~memory.visited & (s.worldmap.drive_certainty() < s.config.weak_obstacle_evidence)
+
+
+def _path_to_near_mouth(memory: NavigationMemory, s: Situation, navigable: np.ndarray, goals: np.ndarray,
+                        cost: np.ndarray) -> list[tuple[int, int]] | None:
+    """Path to the nearest of ``goals`` within mouth_radius of the rover that touches unseen or
+    far-seen ground (:func:`_weak_obstacle`), if it is at most twice mouth_radius long.
+
+    Goals are many and the nearest by path is often just the next stretch of a canyon, so a side
+    canyon's mouth passed on the way stays a leftover that grows ever farther; looked into while
+    the rover is near, it costs a short detour."""
+    radius = s.config.mouth_radius
+    mouths = goals & planning.frontier_mask(navigable, ~_weak_obstacle(memory, s, navigable), 1)
+    mouths &= planning.disk_mask(goals.shape, [s.position], radius)
+    cells = planning.shortest_path(cost, _rover_cell(s), mouths) if mouths.any() else None
+    return cells if cells is not None and len(cells) <= 2.0 * radius else None
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
@@ -686,7 +709,9 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     if s.samples_left > 0 and _plan_rock(memory, s, cost):
         return _travel(memory, s)
     frontier = _exploration_goals(memory, s, navigable, known, cost, cfg.frontier_min_cells)
-    cells = planning.shortest_path(cost, _rover_cell(s), frontier) if frontier.any() else None
+    cells = _path_to_near_mouth(memory, s, navigable, frontier, cost) if frontier.any() else None
+    if cells is None and frontier.any():
+        cells = planning.shortest_path(cost, _rover_cell(s), frontier)
     log.debug("t=%.1f frontier search at (%.1f, %.1f): %d frontier cells, %s", s.now, *s.position,
               np.count_nonzero(frontier), f"goal {cells[-1]}, {len(cells)} cells away" if cells else "none reachable")
     if cells is not None:

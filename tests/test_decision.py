@@ -450,6 +450,30 @@ def test_stagnation_sends_the_rover_to_the_nearest_unexplored_ground():
     assert path[0][0] == pytest.approx(100.5, abs=1.0) and path[-1][0] == pytest.approx(goal[0] + 0.5)
 
 
+def _side_canyon_goal(obstacle: float) -> tuple[int, int]:
+    """Goal of the first frontier search in the corridor swept from x = 97 east to its end, with a
+    side canyon going south at x = 106..109 whose ground reads ``obstacle`` evidence; the
+    corridor's unswept west end is the other ground to explore, nearer by path."""
+    rig = Rig()
+    corridor(rig)
+    canyon = rig.state.worldmap.drive_evidence[80:95, 106:110]
+    canyon[...] = 0
+    canyon[..., 0] = obstacle
+    _drove(rig, range(97, 131))
+    _find_nothing(rig, 100.0)
+    assert rig.mode is Mode.GOTO
+    return rig.state.navigation.goal
+
+
+def test_a_side_canyon_seen_only_from_afar_is_looked_into_before_nearer_leftovers():
+    weak = 0.8 * CONFIG.weak_obstacle_evidence * MappingConfig().drive_obstacle_weight  # a wall's projection
+    assert weak / MappingConfig().drive_obstacle_weight > CONFIG.min_evidence  # seen: not plain frontier
+    mouth = _side_canyon_goal(weak)
+    assert 105 <= mouth[0] <= 110 and mouth[1] <= 96, mouth
+    west_end = _side_canyon_goal(5.0)  # the same ground seen up close as wall: no mouth
+    assert west_end[0] <= 93, west_end
+
+
 def _path_cells(rig: Rig) -> set[tuple[int, int]]:
     return {(int(x), int(y)) for x, y in rig.state.navigation.path}
 
