@@ -251,7 +251,7 @@ class DecisionConfig:
     # projection paints the ground around a bend as obstacle seen only from afar, so a side
     # canyon's mouth touches this weak obstacle while a wall's foot touches wall seen up close
     weak_obstacle_evidence: float = 6.0
-    mouth_radius: float = 10.0  # [m] frontier next to such ground this close to the rover is visited first
+    mouth_radius: float = 8.0  # [m] frontier next to such ground this close to the rover is visited first
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
