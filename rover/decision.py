@@ -776,7 +776,6 @@ def _plan_bridge(memory: NavigationMemory, s: Situation, goals: np.ndarray) -> b
     if cells is None:
         return False
     _set_path(memory, s, Mode.GOTO, cells)
-    memory.bridging = True
     memory.bridge_points = _bridge_points(cells, cost, s.config)
     return True
 
@@ -839,7 +838,6 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
     memory.goal_since = s.now
     memory.goal_blocks = 0
     memory.revisiting = False
-    memory.bridging = False
     memory.bridge_points = None
     memory.sought_rock = None
     memory.planned_at = s.now
@@ -848,7 +846,7 @@ def _set_path(memory: NavigationMemory, s: Situation, mode: Mode, cells: list[tu
 
 def _replan(memory: NavigationMemory, s: Situation) -> bool:
     """Re-plan to the same goal on the grown map; False when it became unreachable or (goto) explored."""
-    navigable, known, cost = _planning_grids(memory, s, memory.bridging)
+    navigable, known, cost = _planning_grids(memory, s, bridged=memory.bridge_points is not None)
     goal = memory.goal
     if memory.mode is Mode.GOTO and not memory.revisiting and memory.sought_rock is None:
         frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
@@ -863,7 +861,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     memory.path = planning.cell_centres(cells)
     memory.path_index = 0
     memory.planned_at = s.now
-    if memory.bridging:
+    if memory.bridge_points is not None:
         memory.bridge_points = _bridge_points(cells, cost, s.config)
     return True
 

@@ -65,8 +65,9 @@ class NavigationMemory:
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
     revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier
-    bridging: bool = False  # the current goal lies past a band the map reads as wall (decision._plan_bridge)
-    bridge_points: np.ndarray | None = None  # (N, 2) [m] the current path's cells in that band
+    # (N, 2) [m] the current path's cells in a band the map reads as wall (decision._plan_bridge);
+    # None: the current goal needs no bridge
+    bridge_points: np.ndarray | None = None
     sought_rock: tuple[float, float] | None = None  # [m] the located rock the current goal is next to
     rocks_absent: list[tuple[float, float]] = field(default_factory=list)  # [m] located rocks a trip found no rock at
     # [m] each trip planned to a located rock: the rock, and the goal's centre (None: no way there)

@@ -565,7 +565,7 @@ def test_with_samples_missing_the_rover_crosses_a_thin_band_read_as_wall_to_unex
     _two_rooms(rig, band=2)  # a floor neck the 1 m map reads as wall (its floor dark by the wall feet)
     _find_nothing(rig, 92.0, sample_count=2)
     memory = rig.state.navigation
-    assert rig.mode is Mode.GOTO and memory.bridging and memory.goal[0] >= 113
+    assert rig.mode is Mode.GOTO and memory.bridge_points is not None and memory.goal[0] >= 113
     crossing = [x for x, _ in _path_cells(rig) if 111 <= x <= 112]
     assert sorted(set(crossing)) == [111, 112]
     assert len(memory.bridge_points) == 2 and all(111 <= x < 113 for x, _ in memory.bridge_points)
@@ -604,7 +604,7 @@ def test_no_crossing_of_a_thick_wall_nor_with_every_sample_aboard(band, samples)
     rig = Rig()
     _two_rooms(rig, band=band)
     _find_nothing(rig, 105.0, sample_count=samples)
-    assert not rig.state.navigation.bridging
+    assert rig.state.navigation.bridge_points is None
     assert rig.mode in (Mode.HOME, Mode.GOTO, Mode.FORWARD, Mode.STOP)
     if rig.state.navigation.path is not None and rig.mode in (Mode.GOTO, Mode.HOME):
         assert all(x <= 110 for x, _ in _path_cells(rig))
