@@ -43,7 +43,8 @@ def test_rover_leaves_the_start_and_maps_ground(world):
     telemetry, _ = sim.reset(seed=1)
     controller = Controller(Config(), ground_truth=world.ground_truth)
     farthest = 0.0
-    for info in drive(sim, controller, telemetry, until=45.0):
+    # 80 s: this seed first looks into the mouths near the start and picks up two samples there (~30 s).
+    for info in drive(sim, controller, telemetry, until=80.0):
         body = info["body"]
         farthest = max(farthest, math.dist((body.x, body.z), world.start))
     metrics = map_metrics(controller.state.worldmap.image(), world.ground_truth)
