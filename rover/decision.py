@@ -661,21 +661,21 @@ def _centre(cell: tuple[int, int]) -> tuple[float, float]:
 
 
 def _exploration_goals(memory: NavigationMemory, s: Situation, navigable: np.ndarray, known: np.ndarray,
-                       cost: np.ndarray, min_cells: int) -> np.ndarray:
+                       weak: np.ndarray, cost: np.ndarray, min_cells: int) -> np.ndarray:
     """Reachable-looking ground still to explore: classic frontier cells (passable next to unknown)
     and passable ground the rover has not yet been within explore_radius (search_radius in
     the fine search) of.
 
     The second kind matters because walls hide what lies around a bend, and their projection
     paints that hidden ground as (weak) obstacle, so a canyon's continuation rarely shows up
-    as unknown on the map. For the same reason obstacle seen only from afar (below
-    weak_obstacle_evidence) counts as unknown for the frontier: the mouth of a side canyon the
+    as unknown on the map. For the same reason obstacle seen only from afar (``weak``,
+    :func:`_weak_obstacle`) counts as unknown for the frontier: the mouth of a side canyon the
     rover drove past touches it, a wall's foot touches wall seen up close.
     """
     cfg = s.config
     radius = cfg.search_radius if memory.fine_search else cfg.explore_radius
     unexplored = navigable & (planning.distance_to(memory.visited) > radius)
-    goals = planning.frontier_mask(navigable, known & ~_weak_obstacle(memory, s, navigable), 1) | unexplored
+    goals = planning.frontier_mask(navigable, known & ~weak, 1) | unexplored
     goals = planning.drop_small_clusters(goals, min_cells) & np.isfinite(cost)
     return goals & ~planning.disk_mask(goals.shape, memory.finished_goals, cfg.explored_radius)
 
@@ -686,16 +686,16 @@ def _weak_obstacle(memory: NavigationMemory, s: Situation, navigable: np.ndarray
     return ~navigable & ~memory.visited & (s.worldmap.drive_certainty() < s.config.weak_obstacle_evidence)
 
 
-def _path_to_near_mouth(memory: NavigationMemory, s: Situation, navigable: np.ndarray, goals: np.ndarray,
+def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, goals: np.ndarray,
                         cost: np.ndarray) -> list[tuple[int, int]] | None:
     """Path to the nearest of ``goals`` within mouth_radius of the rover that touches unseen or
-    far-seen ground (:func:`_weak_obstacle`), if it is at most twice mouth_radius long.
+    far-seen ground (``weak``, :func:`_weak_obstacle`), if it is at most twice mouth_radius long.
 
     Goals are many and the nearest by path is often just the next stretch of a canyon, so a side
     canyon's mouth passed on the way stays a leftover that grows ever farther; looked into while
     the rover is near, it costs a short detour."""
     radius = s.config.mouth_radius
-    mouths = goals & planning.frontier_mask(navigable, ~_weak_obstacle(memory, s, navigable), 1)
+    mouths = goals & planning.frontier_mask(navigable, ~weak, 1)
     mouths &= planning.disk_mask(goals.shape, [s.position], radius)
     cells = planning.shortest_path(cost, _rover_cell(s), mouths) if mouths.any() else None
     return cells if cells is not None and len(cells) <= 2.0 * radius else None
@@ -708,8 +708,9 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
     navigable, known, cost = _planning_grids(memory, s)
     if s.samples_left > 0 and _plan_rock(memory, s, cost):
         return _travel(memory, s)
-    frontier = _exploration_goals(memory, s, navigable, known, cost, cfg.frontier_min_cells)
-    cells = _path_to_near_mouth(memory, s, navigable, frontier, cost) if frontier.any() else None
+    weak = _weak_obstacle(memory, s, navigable)
+    frontier = _exploration_goals(memory, s, navigable, known, weak, cost, cfg.frontier_min_cells)
+    cells = _path_to_near_mouth(s, navigable, weak, frontier, cost) if frontier.any() else None
     if cells is None and frontier.any():
         cells = planning.shortest_path(cost, _rover_cell(s), frontier)
     log.debug("t=%.1f frontier search at (%.1f, %.1f): %d frontier cells, %s", s.now, *s.position,
@@ -849,7 +850,7 @@ def _replan(memory: NavigationMemory, s: Situation) -> bool:
     navigable, known, cost = _planning_grids(memory, s, bridged=memory.bridge_points is not None)
     goal = memory.goal
     if memory.mode is Mode.GOTO and not memory.revisiting and memory.sought_rock is None:
-        frontier = _exploration_goals(memory, s, navigable, known, cost, 1)
+        frontier = _exploration_goals(memory, s, navigable, known, _weak_obstacle(memory, s, navigable), cost, 1)
         near = planning.disk_mask(frontier.shape, [_centre(goal)], 1.5)
         if not (frontier & near).any():
             return False
