@@ -86,13 +86,6 @@ def run(args: argparse.Namespace) -> int:
                     files, max_connections, config.server.max_connections)
     try:  # a second server must fail, not share; the backlog absorbs a burst of connections
         listener = eventlet.listen((host, port), reuse_port=False, backlog=1024)
-        if listener.family in (socket.AF_INET, socket.AF_INET6):
-            # Accepted sockets inherit both. Without TCP_NODELAY Nagle holds a reply written while the
-            # previous one is unacknowledged, and the simulator's delayed ACK stalled such a reply up to
-            # 40 ms. A bounded send buffer keeps a client that does not read from parking megabytes of
-            # replies in the kernel, so it shows as send_queue_limit packets waiting for it.
-            listener.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            listener.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     except OSError as exc:
         log.error("cannot listen on %s:%d: %s", host, port, exc)
         if recorder is not None:
@@ -178,6 +171,13 @@ class DriveServer:
         Open connections are abandoned rather than awaited: a connected simulator never hangs up.
         """
         self.wsgi.allow(allowed_hosts(listener.getsockname()[1], self.host))
+        if listener.family in (socket.AF_INET, socket.AF_INET6):
+            # Accepted sockets inherit both. Without TCP_NODELAY Nagle holds a reply written while the
+            # previous one is unacknowledged, and the simulator's delayed ACK stalled such a reply up to
+            # 40 ms. A bounded send buffer keeps a client that does not read from parking megabytes of
+            # replies in the kernel, so it shows as send_queue_limit packets waiting for it.
+            listener.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
         worker = eventlet.spawn(eventlet.wsgi.server, listener, self.wsgi, log=_WsgiLog(), debug=False,
                                 custom_pool=self.connections,
                                 socket_timeout=self.controller.config.server.handshake_timeout)
