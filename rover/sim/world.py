@@ -22,7 +22,7 @@ from rover.supporting_functions import load_ground_truth, load_spawn_points
 
 WORLD_SIZE = 200.0  # [m] both worlds span x, z in [0, 200]
 UNITY_START = (99.67, 85.589)  # [m] the rover prefab's position in proto3.unity
-WALL_COLOUR = (62, 42, 34)  # RGB, lit canyon wall (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
+WALL_COLOUR = (62, 42, 34)  # RGB, canyon wall in full sun (dataset walls: median (34, 23, 19), 95 % (66, 46, 40))
 BOULDER_COLOUR = (40, 36, 35)  # RGB, the dark obstacle rocks
 FLAT_TOLERANCE = 1e-3  # [m] terrain up to this high counts as flat floor in relief_clearance
 ROVER_WIDTH = 0.85  # [m] the footprint's width, wheels included (SimParams.body_half_width x 2)
@@ -57,23 +57,57 @@ class WorldParams:
     # Floor colour, fitted on the real recordings together (../shared/recordings and the Udacity
     # test_dataset, 100 frames each, every floor pixel seen in plain view within 3 m ahead, binned by the
     # distance of its ground point from the nearest wall; `python benchmarks/sim_vs_real.py` re-measures):
-    floor_colour: tuple[int, int, int] = (238, 217, 202)  # RGB, median real floor >= 2.5 m from walls
-    # The floor darkens towards a wall's foot as D * exp(-(d / R)^2) at d m from it. Real blue (the channel
-    # that decides the 160 threshold) over open-floor blue is 0.38 / 0.51 / 0.65 / 0.74 / 0.86 / 0.90 / 0.97
-    # at 0.35 / 0.55 / 0.75 / 0.95 / 1.3 / 1.5 / 1.9 m, but walls differ: some are lit to their foot, others
-    # shadowed. D and R are the grid-search best of the pooled navigable IoU over every recording together
-    # (mean per-frame IoU 0.767 on 60 frames each; the median-colour fit D 0.6, R 1.07 gave 0.737, R 0.9 0.756,
-    # R 0.6-0.7 0.773-0.775 but with 1.4-2.3 points less pixel agreement). The old 0.45 * exp(-d / 1.2) left
-    # the floor 1.5-2.5 m from walls 6-9 % too dark (86-95 % of open floor navigable, real 98-99 %).
-    floor_shadow_depth: float = 0.7  # D (0..1)
-    floor_shadow_range: float = 0.8  # [m] R
-    # Texture: relative brightness noise at three feature sizes (60 m, 0.6 m, 0.25 m). Real open floor spans
-    # 0.82-1.25 of its median (min channel p5-p95) and falls below the 160 threshold on 0.2-0.5 % of its
-    # pixels; the old 0.1 of 60 m patches put 8-9 % of some recordings' open floor below it.
-    floor_noise: tuple[float, float, float] = (0.02, 0.08, 0.03)
+    floor_colour: tuple[int, int, int] = (238, 217, 202)  # RGB, median real floor >= 2.5 m from walls, in sunlight
+    # The floor darkens towards a wall's foot as D * exp(-(d / R)^2) at d m from it, on top of the light below:
+    # the terrain's splat map [A: SplatAlpha 0/1 of Proto3 Terrain.asset] blends the sand texture (splat 0) into
+    # darker rock ones there, sand weight 0.60 / 0.79 / 0.90 / 0.97 / 1.00 at 0-0.5 / 0.5-1 / 1-1.5 / 1.5-2 / > 2 m
+    # from the floor's edge. D and R (and the noise and normal smoothing below) are the grid-search best of the
+    # pooled navigable IoU over every recording together (30 frames each, mean per-frame IoU: 0.778 at the
+    # session-6 start; with shadows and D 0 0.749, D 0.35 0.780, D 0.5 0.783, D 0.7 0.779; D 0.5 with the
+    # noise below 0.806). Unity's ambient light has no occlusion (no AO, no GI: proto3.unity's
+    # LightmapSettings) [A], so nothing else darkens a sunlit wall foot.
+    floor_shadow_depth: float = 0.5  # D (0..1)
+    floor_shadow_range: float = 0.8  # [m] R (1.0: 0.787, 1.2 with D 0.4: 0.776)
+    # Texture: brightness noise at three feature sizes (60 m, 0.6 m, 0.25 m). The 60 m patches vary the albedo;
+    # the fine and speckle noise vary the sunlight only (the splats' normal maps [A: every TerrainData splat
+    # has one] tilt the surface against the sun, not against the ambient sky): real open floor in sunlight
+    # reads blue p10/50/90 175-194/198-210/224-247, in the terrain's cast shadow 159-163/165-172/168-189
+    # (per recording, 0-6 m ahead, > 1.5 m from walls, the asset sun), a spread that shrinks with the sunlight
+    # as this does. Amplitudes: relative to the albedo (60 m), to the sunlight (0.6 m, 0.25 m), fitted to the
+    # shadowed floor's lower tail (median - p10 real 2-13, here 5-7), the one that meets the 160 threshold
+    # (0.21, 0.08 gave 9-14 and mean IoU 0.785; 0.08, 0.03 gave 0.809 but 100 % of ancabilloni's open floor
+    # navigable, real 91 %).
+    floor_noise: tuple[float, float, float] = (0.02, 0.10, 0.04)
+    # The real floor's brightness is skewed: sunlit open floor's blue p90 - p50 is 36, p50 - p10 10 (pooled); the
+    # fine and speckle noise brighten this many times more than they darken [E, that ratio].
+    floor_bright_skew: float = 3.5
     wall_foot_height: float = 0.25  # [m] terrain this high is wall-coloured; lower slopes blend from floor to wall
     # (real floor within 0.3 m of a wall reads red 80-93, not the old model's 50-56)
-    light_direction: tuple[float, float, float] = (-0.45, 0.55, 0.70)  # unit-ish (x, z, up) towards the sun
+    # The light, as proto3.unity has it [A] (its one Directional Light and RenderSettings; gamma colour space,
+    # ProjectSettings m_ActiveColorSpace 0, so lighting adds up in pixel values). Every surface gets
+    # colour = albedo * (ambient(normal) + sun_intensity * sun_colour * max(normal . sun, 0) * (1 - shadow_strength *
+    # shadowed)), the albedo scaled so that flat sunlit floor shows floor_colour.
+    # The sun: the light's rotation (0.4082, -0.2346, 0.1094, 0.8754) = Euler (50, -30, 0) shines along
+    # (-0.321, -0.766, 0.557) in Unity (x, y up, z): towards it is (x, z, up) below, elevation 50 deg, azimuth
+    # -60 deg (CCW from +x). Fitted on the recordings instead (pooled, real floor blue in vs out of the cast
+    # shadow, 15 deg x 5 deg grid), the best directions are azimuth -40..-60, elevation 50..60: the same sun.
+    sun_direction: tuple[float, float, float] = (0.3214, -0.5567, 0.7660)  # unit (x, z, up) towards the sun [A]
+    sun_intensity: float = 0.7  # [A] m_Intensity
+    sun_colour: tuple[float, float, float] = (1.0, 0.8898, 0.8162)  # [A] m_Color (RGB 0..1)
+    shadow_strength: float = 0.38  # [A] m_Shadows.m_Strength: a cast shadow keeps 62 % of the sunlight
+    shadow_bias: float = 0.05  # [m] [A] m_Shadows.m_Bias: terrain must rise this far above the sun ray to shade
+    shadow_softness: float = 0.15  # [m] [E] soft shadows (m_Shadows.m_Type 2, PCF): edge blur, Gaussian sigma
+    # Trilight ambient (m_AmbientMode 1) [A]: sky (0.882, 0.776, 0.694), equator (0.133, 0.123, 0.114), ground
+    # (0.544, 0.377, 0.256). Modelled as hemisphere light between sky and ground, (1 + n_up) / 2 of the sky
+    # (the equator band only narrows the transition; it is left out: an assumption) [E].
+    ambient_sky: tuple[float, float, float] = (0.8824, 0.7760, 0.6942)
+    ambient_ground: tuple[float, float, float] = (0.5441, 0.3766, 0.2561)
+    # Unity lights the terrain mesh with per-vertex normals of its 0.39 m heightmap, interpolated across its
+    # triangles [A: heightmap 513 x 513 over 200 m], so floor within a vertex or two of a wall is shaded with
+    # the wall's slope (lit where the wall faces the sun, dark where it faces away). The normals here: the
+    # heights blurred with this Gaussian sigma before the gradient; central differences over two 0.39 m
+    # cells interpolated across a triangle spread about that far (0.39: mean IoU 0.782, 0.25: 0.782, 0.6: 0.785).
+    normal_smoothing: float = 0.6  # [m]
 
 
 @dataclass(frozen=True)
@@ -208,39 +242,97 @@ def _smooth_noise(rng: np.random.Generator, n: int, scale_cells: float) -> np.nd
     return noise / max(float(noise.std()), 1e-6)
 
 
+def cast_shadow(heights: np.ndarray, resolution: float, sun: tuple[float, float, float],
+                bias: float = 0.0) -> np.ndarray:
+    """(n, n) bool: cells of a [z][x] heightfield that the terrain hides from a sun in direction ``sun``
+    (x, z, up; above the horizon): some terrain towards the sun rises more than ``bias`` above the ray.
+
+    The grid is rotated so that the sun lies along +columns; along a row the ray from column j meets
+    column k > j at H[j] + (k - j) r tan(elevation), so j is shaded when max_k>j (H[k] - k r tan) + j r tan
+    exceeds H[j] + bias: one reversed running maximum per row, no march.
+    """
+    sx, sz, up = sun
+    horizontal = math.hypot(sx, sz)
+    if up <= 0.0:
+        return np.ones(heights.shape, bool)
+    if horizontal < 1e-9:
+        return np.zeros(heights.shape, bool)
+    c, s = sx / horizontal, sz / horizontal
+    n_rows, n_cols = heights.shape
+    size = int(math.ceil(math.hypot(n_rows, n_cols))) + 2
+    centre, middle = ((n_cols - 1) / 2, (n_rows - 1) / 2), (size - 1) / 2
+    # (col, row) -> (along the sun, across it), both about the canvas centre
+    to_canvas = np.array([[c, s, middle - c * centre[0] - s * centre[1]],
+                          [-s, c, middle + s * centre[0] - c * centre[1]]])
+    empty = float(heights.min()) - 1e3  # nothing stands outside the world
+    rotated = cv2.warpAffine(heights.astype(np.float32), to_canvas, (size, size), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=empty)
+    rise = (np.arange(size, dtype=np.float32) * np.float32(resolution * up / horizontal))[None, :]
+    for top in range(0, size, ALBEDO_BAND_ROWS):
+        band = rotated[top:top + ALBEDO_BAND_ROWS]
+        horizon = np.maximum.accumulate((band - rise)[:, ::-1], axis=1)[:, ::-1]
+        shaded = np.empty_like(band)
+        shaded[:, :-1] = horizon[:, 1:] + rise[:, :-1] - band[:, :-1] - bias
+        shaded[:, -1] = -1.0
+        band[:] = shaded > 0.0
+    back = cv2.warpAffine(rotated, to_canvas, (n_cols, n_rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+    return back > 0.5
+
+
 def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.ndarray,
                  params: WorldParams, rng: np.random.Generator) -> np.ndarray:
-    """Surface colour with lighting baked in: shaded walls, sandy floor with shadows at wall feet.
+    """Surface colour with Unity's lighting baked in (WorldParams: the sun with cast shadows, trilight ambient,
+    the terrain's smooth normals): sandy floor, textured walls and boulders.
 
     The per-cell light terms are whole-grid 2-D arrays; the colours are mixed in bands of rows, so
     no whole-grid 3-channel float temporary is ever held (it cost a worker ~420 MB at build time).
     """
     res = params.resolution
     n = heights.shape[0]
-    relief = cv2.GaussianBlur(heights.astype(np.float32), (0, 0), 0.5 / res)
+    sun = np.asarray(params.sun_direction, np.float64)
+    sun /= np.linalg.norm(sun)
+    relief = cv2.GaussianBlur(heights.astype(np.float32), (0, 0), params.normal_smoothing / res)
     gz, gx = np.gradient(relief, res)
-    light = np.asarray(params.light_direction, np.float32)
-    light /= np.linalg.norm(light)
-    lambert = np.clip((light[2] - gx * light[0] - gz * light[1]) / np.sqrt(gx * gx + gz * gz + 1.0), 0.0, 1.0)
-    del relief, gz, gx
+    del relief
+    norm = np.sqrt(gx * gx + gz * gz + 1.0)
+    sunlight = np.maximum((sun[2] - gx * sun[0] - gz * sun[1]) / norm, 0.0)  # normal . sun, normal (-gx, -gz, 1)
+    up = 1.0 / norm  # the normal's up component
+    del gz, gx, norm
+    shadowed = cast_shadow(heights, res, tuple(sun), params.shadow_bias).astype(np.float32)
+    if params.shadow_softness > 0:
+        shadowed = cv2.GaussianBlur(shadowed, (0, 0), params.shadow_softness / res)
+    sunlight *= 1.0 - params.shadow_strength * shadowed
+    del shadowed
     large = _smooth_noise(rng, n, 60.0 / res)
     fine = _smooth_noise(rng, n, 0.6 / res)
     speckle = _smooth_noise(rng, n, 0.25 / res)
     large_amp, fine_amp, speckle_amp = params.floor_noise
-    floor_light = (1.0 + large_amp * large + fine_amp * fine + speckle_amp * speckle
-                   - params.floor_shadow_depth * np.exp(-(floor_distance / params.floor_shadow_range) ** 2))
-    wall_light = (0.3 + 0.9 * lambert) * (1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large)
-    del lambert, large, fine, speckle
+    floor_texture = 1.0 + large_amp * large - params.floor_shadow_depth * np.exp(
+        -(floor_distance / params.floor_shadow_range) ** 2)
+    wall_texture = 1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large
+    bumps = fine_amp * fine + speckle_amp * speckle  # the floor's normal map, on its sunlight
+    bumps = 1.0 + np.where(bumps > 0, params.floor_bright_skew * bumps, bumps)
+    del large, fine, speckle
     wall_mix = np.clip(heights.astype(np.float32) / params.wall_foot_height, 0.0, 1.0)
-    floor_colour = np.asarray(params.floor_colour, np.float32)
-    wall_colour, boulder_colour = np.asarray(WALL_COLOUR, np.float32), np.asarray(BOULDER_COLOUR, np.float32)
+    bumps = bumps * (1.0 - wall_mix) + wall_mix  # walls keep their texture in the albedo
+    sunlight *= bumps
+    del bumps
+    sky, ground = np.asarray(params.ambient_sky, np.float32), np.asarray(params.ambient_ground, np.float32)
+    sun_rgb = params.sun_intensity * np.asarray(params.sun_colour, np.float32)
+    flat_sunlit = sky + sun_rgb * np.float32(sun[2])  # the light on open floor, which shows floor_colour
+    floor_colour = np.asarray(params.floor_colour, np.float32) / flat_sunlit
+    wall_colour = np.asarray(WALL_COLOUR, np.float32) / flat_sunlit
+    boulder_colour = np.asarray(BOULDER_COLOUR, np.float32) / flat_sunlit
     albedo = np.empty((n, n, 3), np.uint8)
     for top in range(0, n, ALBEDO_BAND_ROWS):
         band = np.s_[top:top + ALBEDO_BAND_ROWS]
         mix = wall_mix[band][..., None]
-        floor = floor_colour * floor_light[band][..., None]
-        wall = np.where(boulders[band][..., None], boulder_colour, wall_colour) * wall_light[band][..., None]
-        albedo[band] = np.clip(floor * (1.0 - mix) + wall * mix, 0, 255)
+        sky_share = (0.5 + 0.5 * up[band])[..., None]
+        light = sky * sky_share + ground * (1.0 - sky_share) + sun_rgb * sunlight[band][..., None]
+        floor = floor_colour * floor_texture[band][..., None]
+        wall = np.where(boulders[band][..., None], boulder_colour, wall_colour) * wall_texture[band][..., None]
+        albedo[band] = np.clip((floor * (1.0 - mix) + wall * mix) * light, 0, 255)
     return albedo
 
 
