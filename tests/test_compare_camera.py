@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -13,7 +14,7 @@ from rover.recording import read_recording
 from rover.sim.camera import camera_pose
 from rover.sim.compare_camera import (CameraComparison, FramePair, best_shift, even_subsample, logged_body,
                                       score_pair, shift_iou_sums, summarise)
-from rover.sim.world import unity_world
+from rover.sim.world import WorldParams, cast_shadow, unity_world
 
 PERCEPTION = PerceptionConfig()
 FRAMES_PER_RECORDING = 16  # the benchmark uses >= 300; this keeps the test to a few seconds
@@ -100,3 +101,33 @@ def test_calibrated_renderer_against_the_real_frames(scored):
     assert dataset["nav_iou_median"] >= 0.97
     assert abs(dataset["open_floor_nav_share_sim"] - dataset["open_floor_nav_share_real"]) <= 2.0
     assert dataset["best_shift_px"][1] == 0  # no vertical offset: horizon and floor edges agree
+
+
+def test_floor_the_real_frames_show_in_shadow_renders_in_shadow(comparison, recordings_dir, dataset_dir):
+    """Real floor whose ground point lies in the asset sun's cast shadow reads darker than sunlit floor (blue
+    about 0.83-0.85 of it on every recording), and the rendered frames at the same poses read it the same."""
+    world, params = comparison.world, WorldParams()
+    shade = cast_shadow(world.heights, world.resolution, params.sun_direction, params.shadow_bias).astype(np.uint8)
+    kernel = np.ones((7, 7), np.uint8)
+    core, sunny = cv2.erode(shade, kernel) > 0, cv2.dilate(shade, kernel) == 0  # 0.3 m clear of the edges
+    blue = {"real": ([], []), "sim": ([], [])}
+    for path in (dataset_dir, recordings_dir / "hmirzaei"):
+        recording = read_recording(path)
+        for index in even_subsample(len(recording.frames), 20):
+            frame = recording.frames[index]
+            pair = comparison.pair(frame)
+            pose = camera_pose(logged_body(frame, world, comparison.params), comparison.params)
+            pixels, ahead, gx, gz, clearance = comparison.open_floor.ground(pose)
+            keep = (clearance > 1.5) & (ahead < 6.0)
+            pixels, cells = pixels[keep], world.cell(gx[keep], gz[keep])
+            for name, image in (("real", pair.real), ("sim", pair.sim)):
+                values = image.reshape(-1, 3)[pixels, 2]
+                blue[name][0].append(values[core[cells]])
+                blue[name][1].append(values[sunny[cells]])
+    ratio = {}
+    for name, (shaded, sunlit) in blue.items():
+        shaded, sunlit = np.concatenate(shaded), np.concatenate(sunlit)
+        assert len(shaded) > 2000 and len(sunlit) > 20000
+        ratio[name] = np.median(shaded) / np.median(sunlit)
+    assert ratio["real"] < 0.9, ratio
+    assert abs(ratio["sim"] - ratio["real"]) < 0.04, ratio

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from rover.sim.dynamics import SimParams, blocked_points, footprint
-from rover.sim.world import UNITY_START, WorldParams, boulder_corridors, generate_world, load_heights, unity_world
+from rover.sim.world import (UNITY_START, WorldParams, boulder_corridors, cast_shadow, generate_world, load_heights,
+                             unity_world)
 from rover.supporting_functions import load_spawn_points
 
 
@@ -150,3 +151,39 @@ def test_single_point_queries_equal_the_array_queries(unity):
     assert 0 < blocked.mean() < 1 and np.ptp(heights) > 1
     assert [unity.height_at_point(x, z) for x, z in points.tolist()] == heights.tolist()
     assert [unity.blocked_at(x, z) for x, z in points.tolist()] == blocked.tolist()
+
+
+@pytest.mark.parametrize("azimuth", [0.0, 37.0, 150.0, -60.0])
+def test_a_wall_casts_its_shadow_away_from_the_sun_as_long_as_its_height_over_the_suns_slope(azimuth):
+    """A 2 m block on flat floor under a 45 deg sun: shade on the far side only, 2 m long (cells of 0.1 m)."""
+    resolution, n = 0.1, 200
+    heights = np.zeros((n, n), np.float32)
+    heights[95:105, 95:105] = 2.0  # a 1 m x 1 m block centred at (10, 10) m
+    a, e = np.radians(azimuth), np.radians(45.0)
+    sun = (np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e))
+    shade = cast_shadow(heights, resolution, sun, bias=0.05)
+    centres = (np.arange(n) + 0.5) * resolution
+    x, z = np.meshgrid(centres, centres)
+    along = (x - 10.0) * np.cos(a) + (z - 10.0) * np.sin(a)  # [m] towards the sun from the block's centre
+    across = -(x - 10.0) * np.sin(a) + (z - 10.0) * np.cos(a)
+    floor = heights == 0
+    behind = floor & (np.abs(across) < 0.3) & (along < -0.8)
+    assert shade[behind & (along > -2.3)].mean() > 0.95  # shaded from the block's far face out to ~2.5 m
+    assert not shade[behind & (along < -3.3)].any()  # and no further
+    assert not shade[floor & (along > 0.8)].any()  # nothing on the sunny side
+    assert not cast_shadow(heights, resolution, (0.0, 0.0, 1.0)).any()  # a sun overhead shades nothing
+
+
+def test_the_unity_sun_shades_the_floor_north_west_of_tall_walls(unity):
+    """The baked light: floor in the asset sun's cast shadow is darker than sunlit floor by Unity's shadow
+    (strength 0.38 of the sun, trilight ambient): blue about 0.85 of sunlit, as the real frames read."""
+    params = WorldParams()
+    shade = cast_shadow(unity.heights, unity.resolution, params.sun_direction, params.shadow_bias)
+    clear = cv2.distanceTransform((~unity.blocked).astype(np.uint8), cv2.DIST_L2, 5) * unity.resolution
+    core = cv2.erode(shade.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    sunny = cv2.dilate(shade.astype(np.uint8), np.ones((7, 7), np.uint8)) == 0
+    open_floor = clear > 2.5
+    assert 0.05 < core[open_floor].mean() < 0.3
+    shaded_blue = np.median(unity.albedo[open_floor & core][:, 2])
+    sunlit_blue = np.median(unity.albedo[open_floor & sunny][:, 2])
+    assert 0.82 < shaded_blue / sunlit_blue < 0.88

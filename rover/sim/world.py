@@ -89,8 +89,9 @@ class WorldParams:
     # shadowed)), the albedo scaled so that flat sunlit floor shows floor_colour.
     # The sun: the light's rotation (0.4082, -0.2346, 0.1094, 0.8754) = Euler (50, -30, 0) shines along
     # (-0.321, -0.766, 0.557) in Unity (x, y up, z): towards it is (x, z, up) below, elevation 50 deg, azimuth
-    # -60 deg (CCW from +x). Fitted on the recordings instead (pooled, real floor blue in vs out of the cast
-    # shadow, 15 deg x 5 deg grid), the best directions are azimuth -40..-60, elevation 50..60: the same sun.
+    # -60 deg (CCW from +x). Fitted on the recordings instead (real open floor > 1.5 m from walls, all six
+    # pooled, share of log-blue variance the cast shadow explains, 5 deg grid): best azimuth -55, elevation 50
+    # (0.249; the asset's 0.232), and leaving out any one recording the 10 deg grid's best is the asset's own.
     sun_direction: tuple[float, float, float] = (0.3214, -0.5567, 0.7660)  # unit (x, z, up) towards the sun [A]
     sun_intensity: float = 0.7  # [A] m_Intensity
     sun_colour: tuple[float, float, float] = (1.0, 0.8898, 0.8162)  # [A] m_Color (RGB 0..1)
@@ -264,7 +265,7 @@ def cast_shadow(heights: np.ndarray, resolution: float, sun: tuple[float, float,
     # (col, row) -> (along the sun, across it), both about the canvas centre
     to_canvas = np.array([[c, s, middle - c * centre[0] - s * centre[1]],
                           [-s, c, middle + s * centre[0] - c * centre[1]]])
-    empty = float(heights.min()) - 1e3  # nothing stands outside the world
+    empty = float(heights.min())  # outside the world: flat ground at its lowest, which shades nothing
     rotated = cv2.warpAffine(heights.astype(np.float32), to_canvas, (size, size), flags=cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=empty)
     rise = (np.arange(size, dtype=np.float32) * np.float32(resolution * up / horizontal))[None, :]
