@@ -293,30 +293,32 @@ def _bake_albedo(heights: np.ndarray, boulders: np.ndarray, floor_distance: np.n
     n = heights.shape[0]
     sun = np.asarray(params.sun_direction, np.float64)
     sun /= np.linalg.norm(sun)
+    sunlight = cast_shadow(heights, res, tuple(sun), params.shadow_bias).astype(np.float32)
+    if params.shadow_softness > 0:
+        sunlight = cv2.GaussianBlur(sunlight, (0, 0), params.shadow_softness / res)
+    sunlight *= -params.shadow_strength
+    sunlight += 1.0  # the share of the sun a cast shadow leaves
     relief = cv2.GaussianBlur(heights.astype(np.float32), (0, 0), params.normal_smoothing / res)
     gz, gx = np.gradient(relief, res)
     del relief
-    norm = np.sqrt(gx * gx + gz * gz + 1.0)
-    sunlight = np.maximum((sun[2] - gx * sun[0] - gz * sun[1]) / norm, 0.0)  # normal . sun, normal (-gx, -gz, 1)
-    up = 1.0 / norm  # the normal's up component
-    del gz, gx, norm
-    shadowed = cast_shadow(heights, res, tuple(sun), params.shadow_bias).astype(np.float32)
-    if params.shadow_softness > 0:
-        shadowed = cv2.GaussianBlur(shadowed, (0, 0), params.shadow_softness / res)
-    sunlight *= 1.0 - params.shadow_strength * shadowed
-    del shadowed
+    up = np.sqrt(gx * gx + gz * gz + 1.0)
+    np.reciprocal(up, out=up)  # the normal's up component; the normal is (-gx, -gz, 1) * up
+    sunlight *= np.maximum((sun[2] - gx * sun[0] - gz * sun[1]) * up, 0.0)  # normal . sun
+    del gz, gx
     large = _smooth_noise(rng, n, 60.0 / res)
     fine = _smooth_noise(rng, n, 0.6 / res)
     speckle = _smooth_noise(rng, n, 0.25 / res)
     large_amp, fine_amp, speckle_amp = params.floor_noise
-    floor_texture = 1.0 + large_amp * large - params.floor_shadow_depth * np.exp(
-        -(floor_distance / params.floor_shadow_range) ** 2)
     wall_texture = 1.0 + 0.2 * fine + 0.06 * speckle + 0.1 * large
     bumps = fine_amp * fine + speckle_amp * speckle  # the floor's normal map, on its sunlight
-    bumps = 1.0 + np.where(bumps > 0, params.floor_bright_skew * bumps, bumps)
-    del large, fine, speckle
+    del fine, speckle
+    np.multiply(bumps, params.floor_bright_skew, out=bumps, where=bumps > 0)
+    floor_texture = 1.0 + large_amp * large - params.floor_shadow_depth * np.exp(
+        -(floor_distance / params.floor_shadow_range) ** 2)
+    del large
     wall_mix = np.clip(heights.astype(np.float32) / params.wall_foot_height, 0.0, 1.0)
-    bumps = bumps * (1.0 - wall_mix) + wall_mix  # walls keep their texture in the albedo
+    bumps *= 1.0 - wall_mix  # walls keep their texture in the albedo
+    bumps += 1.0
     sunlight *= bumps
     del bumps
     sky, ground = np.asarray(params.ambient_sky, np.float32), np.asarray(params.ambient_ground, np.float32)
