@@ -79,6 +79,14 @@ class PerceptionConfig:
     # every channel; rock: yellow (strong red and green, little blue). Obstacle = in view, neither.
     terrain_low: tuple[int, int, int] = (160, 160, 160)
     terrain_high: tuple[int, int, int] = (255, 255, 255)
+    # Floor in shade: a pixel at least shade_low in every channel (and within terrain_high) is
+    # terrain too where a terrain pixel lies within shade_reach px of it (a square of side 2·reach
+    # + 1; 0 = off). The sand darkens towards the walls' feet: in the floor cells of map_bw next
+    # to a wall, seen from within 4 m, only 43-88% of the pixels pass 160 on the six real
+    # recordings; a dim pixel next to bright floor is that floor, a dim pixel on its own is wall
+    # (README, "Perception on real recordings").
+    shade_low: tuple[int, int, int] = (140, 140, 140)
+    shade_reach: int = 4  # [px]
     rock_low: tuple[int, int, int] = (118, 100, 0)  # `rover calibrate --rock example_rock2.jpg`
     rock_high: tuple[int, int, int] = (255, 255, 81)
     # Perspective calibration: image points of a 1 m grid square and the map scale.
@@ -111,6 +119,10 @@ class PerceptionConfig:
     def __post_init__(self):
         _check_range("perception.terrain", self.terrain_low, self.terrain_high)
         _check_range("perception.rock", self.rock_low, self.rock_high)
+        _require(all(0 <= s <= t for s, t in zip(self.shade_low, self.terrain_low)),
+                 f"perception.shade_low {list(self.shade_low)}: each channel must be within 0..perception.terrain_low "
+                 f"{list(self.terrain_low)}")
+        _require(0 <= self.shade_reach <= 32, f"perception.shade_reach must be within 0..32 px, got {self.shade_reach}")
         _require(len(self.source_points) == 4, "perception.source_points needs exactly 4 points")
         _require(all(len(p) == 2 for p in self.source_points), "perception.source_points: each point is [u, v]")
         _require(self.grid_square_px > 0, "perception.grid_square_px must be positive")
@@ -134,7 +146,9 @@ class PerceptionConfig:
 @dataclass(frozen=True)
 class MappingConfig:
     world_size: int = 200  # [m] the world map is world_size x world_size cells of 1 m
-    rock_merge_radius: float = 1.5  # [m] sightings this close to a rock's mean are that rock
+    # [m] sightings this close to a rock's mean are that rock. At 1.5 the udacity test_dataset's three
+    # sightings ranged 2.1-2.4 m off joined its rock and drew it 1.2 m off its spawn point.
+    rock_merge_radius: float = 1.0
     # A rock counts as located (for replay's metrics, the map and the decision's trips alike) once
     # seen this often, from viewpoints this far apart, its sightings this close (RMS) to their mean.
     rock_min_sightings: int = 3
@@ -156,10 +170,12 @@ class MappingConfig:
     # A cell is floor in map_bw only when the whole of it is. With wall_part_share > 0 each cell's
     # four 0.5 m quarters also gather votes (their floor share, faded as vote_range), and a cell is
     # not navigable while any quarter's floor share is below wall_part_share: a quarter that is
-    # wall vetoes the cell however much of the rest is floor (0: off). On the six real recordings
-    # 0.09 with obstacle_weight 0.6 raised fidelity to >= 97.5% on each, but left Chesterfun 43 of
-    # the 47 cells its mapped target needs (README, "Perception on real recordings").
-    wall_part_share: float = 0.0
+    # wall vetoes the cell however much of the rest is floor (0: off). With the shaded floor
+    # (perception.shade_low) the seen floor reaches the walls' feet, and 0.3 keeps fidelity >= 97.3%
+    # and every mapped target on all six real recordings; 0.27-0.30 with obstacle_weight 0.9-1.3
+    # all do, 0.33 leaves Chesterfun a cell short and 0.25 puts udacity at 97.0%
+    # (README, "Perception on real recordings").
+    wall_part_share: float = 0.3
     # The same two for the evidence the decision plans paths and exploration on (decision's
     # passable_share and min_evidence read it): a path may cross a cell partly floor, and the
     # missions were tuned on these.

@@ -153,7 +153,7 @@ def camera_overlay(controller, image: np.ndarray, pose: Pose) -> np.ndarray:
     cfg = controller.config.perception
     _, _, first_row = controller.perceiver.homographies(pose)
     ground = image[first_row:]
-    terrain = cv2.inRange(ground, np.array(cfg.terrain_low, np.uint8), np.array(cfg.terrain_high, np.uint8))
+    terrain = controller.perceiver.terrain_mask(image, first_row)
     rock = cv2.inRange(ground, np.array(cfg.rock_low, np.uint8), np.array(cfg.rock_high, np.uint8))
     codes = np.where(terrain > 0, 3, np.where(rock > 0, 2, 1)).astype(np.uint8)
     out = image.copy()

@@ -324,6 +324,9 @@ class Perceiver:
         # quarter-cells, and halved by a shift the cells (doubling a float is exact: the same cells).
         self._parts = mapping.wall_part_share > 0
         self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
+        self._shade = (np.array(config.shade_low, np.uint8), self._terrain[1])
+        side = 2 * config.shade_reach + 1
+        self._shade_kernel = np.ones((side, side), np.uint8) if config.shade_reach > 0 else None
         self._rock = (np.array(config.rock_low, np.uint8), np.array(config.rock_high, np.uint8))
         self._td_to_ground = top_down_to_ground(config)
         rows, cols = np.mgrid[0:TOP_DOWN_HEIGHT, 0:TOP_DOWN_WIDTH]
@@ -384,6 +387,21 @@ class Perceiver:
         top = _clipped_top(quad, IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1)
         return 0 if top is None else min(max(math.floor(top) - 1, 0), IMAGE_HEIGHT - 1)
 
+    def terrain_mask(self, image: np.ndarray, first_row: int = 0) -> np.ndarray:
+        """0/255 uint8 mask of the floor in an RGB image's rows from ``first_row`` down: within
+        terrain_low..terrain_high, or in shade (within shade_low..terrain_high) with such a pixel
+        within shade_reach px, rows above first_row included (the same mask as the whole image's).
+
+        As shade_low <= terrain_low, the bright floor is in shade's range and in its own dilation,
+        so the mask is shade's range within the bright floor's dilation."""
+        if self._shade_kernel is None:
+            return cv2.inRange(image[first_row:], *self._terrain)
+        top = max(first_row - self.config.shade_reach, 0)
+        rows = image[top:]
+        mask = cv2.bitwise_and(cv2.inRange(rows, *self._shade),
+                               cv2.dilate(cv2.inRange(rows, *self._terrain), self._shade_kernel))
+        return mask[first_row - top:]
+
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""
         _, td_to_image, _ = self.homographies(pose)
@@ -395,7 +413,7 @@ class Perceiver:
         cfg = self.config
         to_ground, td_to_image, first_row = self.homographies(pose)
         ground = image[first_row:]  # rows above never reach the top-down view
-        terrain = cv2.inRange(ground, *self._terrain)
+        terrain = self.terrain_mask(image, first_row)
         rock = cv2.inRange(ground, *self._rock)
         # Labels 1 + 2·terrain + rock (masks are 0/255, so their bits 2 and 1): 1 obstacle, 2 rock,
         # 3 navigable (4, both, cannot happen with terrain's bright blue and rock's dark blue); 0 =

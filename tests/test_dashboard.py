@@ -84,9 +84,8 @@ def test_camera_overlay_tints_the_ground_by_class_and_leaves_the_sky(driven):
     overlay = camera_overlay(controller, image, pose)
     _, _, first_row = controller.perceiver.homographies(pose)
     assert first_row > 0 and np.array_equal(overlay[:first_row], image[:first_row])
-    cfg = controller.config.perception
     ground = image[first_row:]
-    terrain = cv2.inRange(ground, np.array(cfg.terrain_low, np.uint8), np.array(cfg.terrain_high, np.uint8)) > 0
+    terrain = controller.perceiver.terrain_mask(image, first_row) > 0
     assert terrain.any() and (~terrain).any()
     def blue_over_red(rgb):
         return rgb[..., 2].astype(int) - rgb[..., 0].astype(int)

@@ -427,7 +427,7 @@ def test_rock_sightings_merge_and_count_as_located_only_from_places_apart():
 
 
 def test_located_rocks_need_consistent_sightings_and_a_satellite_is_not_a_second_rock():
-    world = WorldMap(200, dataclasses.replace(MAPPING, rock_max_spread=0.5))
+    world = WorldMap(200, dataclasses.replace(MAPPING, rock_max_spread=0.5, rock_merge_radius=1.5))
     for i, dx in enumerate([0.0, 0.8, -0.8, 0.8, -0.8, 0.8]):  # one cluster, its sightings scattered
         world.add_rock(50.0 + dx, 50.0, (45.0, 45.0 + i))
     assert world.rocks[0].sightings == 6 and world.rocks[0].spread == pytest.approx(0.718, abs=1e-3)
@@ -447,7 +447,7 @@ def test_thresholding_only_the_sampled_rows_changes_nothing(dataset_dir, pitch, 
     pose = Pose(100.0, 100.0, 30.0, pitch, roll)
     _, td_to_image, first_row = perceiver.homographies(pose)
     assert first_row > 40  # the sky and the far walls are skipped
-    full = (1 + 2 * color_thresh(image, CONFIG.terrain_low, CONFIG.terrain_high)
+    full = (1 + 2 * (perceiver.terrain_mask(image) // 255)
             + color_thresh(image, CONFIG.rock_low, CONFIG.rock_high)).astype(np.uint8)
     expected = cv2.warpPerspective(full, td_to_image, (320, 160), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
     assert np.array_equal(perceiver.perceive(image, pose).labels, expected)
