@@ -176,6 +176,11 @@ class MappingConfig:
     # all do, 0.33 leaves Chesterfun a cell short and 0.25 puts udacity at 97.0%
     # (README, "Perception on real recordings").
     wall_part_share: float = 0.3
+    # The quarters gather the votes of every wall_part_every-th mapped frame only: frames follow each
+    # other within centimetres (25 a second), and a quarter's floor share is a ratio of votes, so
+    # thinning them changes it little (2: the same targets met, lowest fidelity 97.3%) and halves
+    # the rule's cost per frame on average.
+    wall_part_every: int = 2
     # The same two for the evidence the decision plans paths and exploration on (decision's
     # passable_share and min_evidence read it): a path may cross a cell partly floor, and the
     # missions were tuned on these.
@@ -188,6 +193,8 @@ class MappingConfig:
         _require(self.vote_range >= 0, "mapping.vote_range must not be negative")
         _require(0 <= self.wall_part_share < 1,
                  f"mapping.wall_part_share must be in [0, 1), got {self.wall_part_share}")
+        _require(1 <= self.wall_part_every <= 1000,
+                 f"mapping.wall_part_every must be within 1..1000, got {self.wall_part_every}")
         _require(self.drive_vote_range >= 0, "mapping.drive_vote_range must not be negative")
         _require(0 < self.drive_obstacle_weight <= 4,
                  f"mapping.drive_obstacle_weight must be in (0, 4], got {self.drive_obstacle_weight}")

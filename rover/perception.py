@@ -323,6 +323,8 @@ class Perceiver:
         # With mapping.wall_part_share the points are placed in 0.5 m units: truncated they give the
         # quarter-cells, and halved by a shift the cells (doubling a float is exact: the same cells).
         self._parts = mapping.wall_part_share > 0
+        self._part_every = mapping.wall_part_every
+        self._mapped_frames = 0  # frames mapped so far: the quarters are placed on every wall_part_every-th
         self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
         self._shade = (np.array(config.shade_low, np.uint8), self._terrain[1])
         side = 2 * config.shade_reach + 1
@@ -431,7 +433,9 @@ class Perceiver:
             perception.mapped = True
             perception.origin = (pose.x, pose.y)
             classes = flat.take(self._lattice)
-            cells, parts, on_map = self._world_cells(pose)
+            gather_parts = self._parts and self._mapped_frames % self._part_every == 0
+            self._mapped_frames += 1
+            cells, parts, on_map = self._world_cells(pose, gather_parts)
             navigable, obstacle = classes == NAVIGABLE, classes == OBSTACLE
             if on_map is not None:
                 navigable &= on_map
@@ -444,9 +448,9 @@ class Perceiver:
             self._locate_rocks(rock, terrain, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, pose: Pose) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    def _world_cells(self, pose: Pose, gather_parts: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """(flat world cell y·size + x of every lattice point, their flat 0.5 m quarter-cells on the
-        (2·size)² grid or None when mapping.wall_part_share is off, which of them lie on the map; None
+        (2·size)² grid or None unless ``gather_parts`` (with mapping.wall_part_share on), which of them lie on the map; None
         when all do, as for any rover more than map_range + 1 m inside the map).
 
         :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
@@ -459,9 +463,10 @@ class Perceiver:
         if self._parts:  # 2·(world + 1 m) truncated is floor(2·world) + 2 on the map
             world += np.complex64(complex(2.0 * (pose.x + 1.0), 2.0 * (pose.y + 1.0)))
             xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
-            parts = yi * (2 * size)
-            parts += xi
-            parts -= 4 * size + 2
+            if gather_parts:
+                parts = yi * (2 * size)
+                parts += xi
+                parts -= 4 * size + 2
             xi >>= 1  # floor(x2 / 2): the cell holding the quarter (off-map points stay off-map)
             yi >>= 1
         else:
@@ -611,6 +616,8 @@ class WorldMap:
         self._law: tuple[MappingConfig, np.ndarray, np.ndarray] | None = None  # _vote_law()'s cache
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
+        # 0/255 per cell: a quarter of it walled (wall_part_share), updated where quarters get votes
+        self._walled_cells = np.zeros((size, size), np.uint8) if parts else None
         self._redraw_all = False
         self._ground_cells: int | None = 0  # ground_cells(), kept up to date by add(); None: count anew
         self.rocks: list[LocatedRock] = []
@@ -651,13 +658,16 @@ class WorldMap:
             votes[:2] *= share
             rows = slice(low // self.size, (high - 1) // self.size + 1)
             index, votes = (cells + self._vote_planes).reshape(-1), votes.reshape(-1)
-            if self._part_planes is not None:  # the quarters' votes join the same scatter
+            parts_voted = self._part_planes is not None and (perception.nav_parts.size or perception.obs_parts.size)
+            if parts_voted:  # the quarters' votes join the same scatter
                 index, votes = self._with_part_votes(perception, rows, falloff[0, 0], index, votes)
             band = self._planes[2, rows]
             before = cv2.countNonZero(band) if self._ground_cells is not None else 0
             self._store[index] += votes
             if self._ground_cells is not None:
                 self._ground_cells += cv2.countNonZero(band) - before
+            if parts_voted:
+                self._walled_cells[rows] = self._walled(rows)
             self._draw(rows, rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
@@ -713,11 +723,9 @@ class WorldMap:
         view.flags.writeable = False
         return view
 
-    def _walled(self, rows: slice) -> np.ndarray | None:
+    def _walled(self, rows: slice) -> np.ndarray:
         """0/255 uint8 per cell of the rows: a quarter of it has a floor share below wall_part_share
-        (None when that rule is off)."""
-        if self._part_planes is None:
-            return None
+        (with that rule on)."""
         share = self.mapping.wall_part_share
         obs, nav = (plane[2 * rows.start:2 * rows.stop] for plane in self._part_planes)
         # floor share < s  <=>  nav·(1 - s) < s·obs; never true of an unseen quarter
@@ -773,8 +781,7 @@ class WorldMap:
         mapping.wall_part_share, no quarter of the cell walled)."""
         obs, _, nav = self._planes
         mask = (nav > 0) & (nav >= obs)
-        walled = self._walled(slice(0, self.size))
-        return mask if walled is None else mask & (walled == 0)
+        return mask if self._walled_cells is None else mask & (self._walled_cells == 0)
 
     def obstacle_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: obstacle evidence exceeds navigable evidence."""
@@ -825,9 +832,8 @@ class WorldMap:
         obs, rock, nav = (plane[rows] for plane in self._planes)
         image = self._image[rows]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
-        walled = self._walled(rows)
-        if walled is not None:
-            nav_wins = cv2.subtract(nav_wins, walled)  # 0/255 masks: nav_wins and not walled
+        if self._walled_cells is not None:
+            nav_wins = cv2.subtract(nav_wins, self._walled_cells[rows])  # 0/255 masks: nav_wins and not walled
         image[..., 0] = cv2.subtract(_scaled(obs, MAP_FULL_VOTES[0]), nav_wins)  # 0 where nav_wins is 255
         navigable = cv2.bitwise_and(_scaled(nav, MAP_FULL_VOTES[2]),
                                     cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))

@@ -24,6 +24,11 @@ def test_shipped_defaults_round_trip_through_toml():
     ({"nonsense": {}}, "nonsense"),
     ({"mapping": {"wall_part_share": 1.0}}, "mapping.wall_part_share"),
     ({"mapping": {"wall_part_share": -0.1}}, "mapping.wall_part_share"),
+    ({"mapping": {"wall_part_every": 0}}, "mapping.wall_part_every"),
+    ({"perception": {"shade_low": [170, 140, 140]}}, "perception.shade_low"),  # above terrain_low's 160
+    ({"perception": {"shade_low": [140, 140]}}, "perception.shade_low"),
+    ({"perception": {"shade_reach": -1}}, "perception.shade_reach"),
+    ({"perception": {"shade_reach": 2.5}}, "perception.shade_reach"),
 ])
 def test_bad_values_name_the_key(document, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):

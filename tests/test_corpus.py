@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from rover.cli import main
-from rover.config import Config, ConfigError, MappingConfig
+from rover.config import Config, ConfigError, MappingConfig, PerceptionConfig
+from rover.perception import Perceiver, Pose
 from rover.recording import read_recording
-from rover.replay import OFF_SPAWN_COLOUR, ON_SPAWN_COLOUR, SPAWN_RADIUS, replay
+from rover.replay import OFF_SPAWN_COLOUR, ON_SPAWN_COLOUR, SPAWN_RADIUS, read_frame, replay
 from rover.supporting_functions import load_ground_truth, load_spawn_points, navigable_cells
 
 SHORT = "Chesterfun"  # 417 frames driving up to the sample at spawn point 10 (103.77, 192.69)
@@ -92,10 +93,44 @@ def test_the_tilted_recording_locates_no_ghost(recordings_dir, spawns_csv, tmp_p
 @pytest.mark.parametrize("name, before", [("ancabilloni", 26.24), ("mnbf9rca", 46.36), ("Chesterfun", 2.61)])
 def test_real_recordings_map_at_97_percent_fidelity(recordings_dir, ground_truth_path, tmp_path, name, before):
     """``before``: mapped % with the settings chosen on the Udacity dataset alone (92.4-97.4% fidelity);
-    the target keeps 90% of it. (ancabilloni keeps 89.6%: README, "Perception on real recordings".)"""
+    the target keeps 90% of it (without the shaded floor and the quarter veto ancabilloni kept 89.7%)."""
     metrics = _replay(recordings_dir / name, tmp_path, "--ground-truth", str(ground_truth_path))
     assert metrics["fidelity_pct"] >= 97.0
-    assert metrics["mapped_pct"] >= 0.89 * before
+    assert metrics["mapped_pct"] >= 0.90 * before
+
+
+def test_shaded_floor_by_the_walls_is_floor_and_the_walls_stay_walls(recordings_dir, ground_truth_path):
+    """On Chesterfun's corridor the sand darkens towards the walls' feet: of the mapped points that land
+    on map_bw's floor, the 160 threshold alone calls 54% floor, with the shaded floor (perception.shade_low
+    next to floor >= 160) 63%; points on cells 2 m or more from any floor stay obstacle."""
+    truth = load_ground_truth(ground_truth_path, 200) > 0
+    floor = truth.ravel()
+    far_wall = ~cv2.dilate(truth.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool).ravel()
+    recording = read_recording(recordings_dir / SHORT)
+    frames = [(read_frame(frame.image_path), Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll))
+              for frame in recording.frames[:200:5]]
+
+    def shares(perception_config):
+        perceiver = Perceiver(perception_config, MappingConfig(wall_part_share=0.0))
+        counts = np.zeros((2, 2))  # [floor, far wall] x [navigable, obstacle] points
+        for image, pose in frames:
+            perception = perceiver.perceive(image, pose)
+            for column, cells in enumerate((perception.nav_cells, perception.obs_cells)):
+                counts[:, column] += floor[cells].sum(), far_wall[cells].sum()
+        return counts[:, 0] / counts.sum(axis=1)
+
+    shipped = PerceptionConfig()
+    (floor_seen, wall_as_floor), (plain_floor_seen, _) = shares(shipped), shares(dataclasses.replace(shipped, shade_reach=0))
+    assert floor_seen >= 0.6 and floor_seen >= plain_floor_seen + 0.08
+    assert wall_as_floor < 0.005
+
+
+def test_the_udacity_rock_lies_on_its_spawn_point(dataset_dir, spawns_csv, tmp_path):
+    """The test_dataset sees its sample (spawn point 103.0, 96.3) from frame 121 on; three sightings
+    ranged 2.1-2.4 m off joined it at rock_merge_radius 1.5 and drew it 1.2 m off the spawn point."""
+    metrics = _replay(dataset_dir, tmp_path, "--spawns", str(spawns_csv))
+    assert metrics["rocks_located"] == metrics["rocks_near_spawn"] == 1
+    assert metrics["rocks"][0]["spawn_distance"] < 0.5
 
 
 def test_a_walled_quarter_vetoes_edge_cells_of_a_real_recording(recordings_dir, ground_truth_path):

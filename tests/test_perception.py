@@ -307,7 +307,7 @@ def test_a_walled_quarter_keeps_a_mostly_floor_cell_off_the_navigable_map():
 
 def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
     """Every mapped point's 0.5 m quarter lies in its 1 m cell, for a rover inland and at the map's edge."""
-    config = MappingConfig(wall_part_share=0.09)
+    config = MappingConfig(wall_part_share=0.09, wall_part_every=1)
     perceiver = Perceiver(CONFIG, config)
     image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
     for pose in (Pose(100.3, 87.8, 31.0), Pose(3.2, 197.1, 300.0)):
@@ -316,6 +316,22 @@ def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
             assert cells.size == parts.size and cells.size > 0
             y2, x2 = np.divmod(parts, 2 * config.world_size)
             assert np.array_equal((y2 // 2) * config.world_size + x2 // 2, cells)
+
+
+def test_quarters_are_placed_on_every_wall_part_every_th_mapped_frame(dataset_dir):
+    """With wall_part_every 2 the mapped frames alternate with and without quarters (a frame tilted
+    beyond max_tilt is not mapped and does not count); the cells are the same either way."""
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    every_frame = Perceiver(CONFIG, MappingConfig(wall_part_share=0.09, wall_part_every=1))
+    thinned = Perceiver(CONFIG, MappingConfig(wall_part_share=0.09, wall_part_every=2))
+    level, tilted = Pose(100.3, 87.8, 31.0), Pose(100.3, 87.8, 31.0, 10.0, 0.0)
+    gathered = []
+    for pose in (level, level, tilted, level, level):
+        perception = thinned.perceive(image, pose)
+        gathered.append(perception.nav_parts.size > 0)
+        if perception.mapped:
+            assert np.array_equal(perception.nav_cells, every_frame.perceive(image, pose).nav_cells)
+    assert gathered == [True, False, False, True, False]
 
 
 def test_near_views_outvote_far_ones():
