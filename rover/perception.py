@@ -35,6 +35,7 @@ TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down vi
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
 _VISION_CODES = (float(OBSTACLE), float(ROCK), float(NAVIGABLE), 0.0)  # vision_image's channels, in order
+_CHANNEL_RUN = np.ones((1, 3), np.uint8)  # an RGB pixel's three bytes in a row of bytes
 # [votes] evidence drawn at full brightness in the map image: obstacle, rock, navigable (medians on a
 # Unity mission's known cells: 1.2 obstacle, 18 navigable)
 MAP_FULL_VOTES = (6.0, 3.0, 20.0)
@@ -329,6 +330,12 @@ class Perceiver:
         self._shade = (np.array(config.shade_low, np.uint8), self._terrain[1])
         side = 2 * config.shade_reach + 1
         self._shade_kernel = np.ones((side, side), np.uint8) if config.shade_reach > 0 else None
+        # With the same lower bound in every channel and no upper one (as shipped), both floor masks are
+        # thresholds of each pixel's darkest channel: one pass instead of two three-channel inRange calls.
+        self._darkest_bounds = None
+        if (len(set(config.terrain_low)) == 1 and len(set(config.shade_low)) == 1
+                and tuple(config.terrain_high) == (255, 255, 255)):
+            self._darkest_bounds = (config.terrain_low[0] - 1, config.shade_low[0] - 1)  # threshold keeps > bound
         self._rock = (np.array(config.rock_low, np.uint8), np.array(config.rock_high, np.uint8))
         self._td_to_ground = top_down_to_ground(config)
         rows, cols = np.mgrid[0:TOP_DOWN_HEIGHT, 0:TOP_DOWN_WIDTH]
@@ -400,9 +407,15 @@ class Perceiver:
             return cv2.inRange(image[first_row:], *self._terrain)
         top = max(first_row - self.config.shade_reach, 0)
         rows = image[top:]
-        mask = cv2.bitwise_and(cv2.inRange(rows, *self._shade),
-                               cv2.dilate(cv2.inRange(rows, *self._terrain), self._shade_kernel))
-        return mask[first_row - top:]
+        if self._darkest_bounds is None:
+            bright, shaded = cv2.inRange(rows, *self._terrain), cv2.inRange(rows, *self._shade)
+        else:
+            # Each row's bytes eroded by three, anchored at the first: at byte 3·u the darkest channel of pixel u.
+            height = rows.shape[0]
+            eroded = cv2.erode(rows.reshape(height, -1), _CHANNEL_RUN, anchor=(0, 0))
+            darkest = cv2.extractChannel(eroded.reshape(rows.shape), 0)
+            bright, shaded = (cv2.threshold(darkest, bound, 255, cv2.THRESH_BINARY)[1] for bound in self._darkest_bounds)
+        return cv2.bitwise_and(shaded, cv2.dilate(bright, self._shade_kernel))[first_row - top:]
 
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""

@@ -100,6 +100,25 @@ def test_no_rock_in_the_grid_images(calibration_dir, name):
     assert perception.rock_dist is None and perception.rocks_world == []
 
 
+@pytest.mark.parametrize("terrain_low, shade_low", [((160, 160, 160), (140, 140, 140)), ((165, 160, 150), (150, 140, 120)),
+                                                   ((160, 160, 160), (160, 160, 160)), ((1, 1, 1), (0, 0, 0))])
+def test_shaded_floor_is_dim_floor_next_to_bright_floor(dataset_dir, terrain_low, shade_low):
+    """terrain_mask on a real frame, rows from 70 down: bright floor (>= terrain_low in every channel), and
+    pixels >= shade_low with bright floor within shade_reach px (a square), the rows above 70 included."""
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[120])
+    config = dataclasses.replace(CONFIG, terrain_low=terrain_low, shade_low=shade_low, shade_reach=3)
+    bright, shaded = ((image >= np.array(low)).all(axis=2) for low in (terrain_low, shade_low))
+    padded = np.pad(bright, 3)
+    near = np.zeros_like(bright)
+    for dy in range(7):
+        for dx in range(7):
+            near |= padded[dy:dy + 160, dx:dx + 320]
+    expected = (shaded & near)[70:]
+    mask = Perceiver(config).terrain_mask(image, 70)
+    assert mask.shape == (90, 320) and np.array_equal(mask > 0, expected)
+    assert np.count_nonzero(expected) > np.count_nonzero(bright[70:]) or terrain_low == shade_low
+
+
 def test_terrain_threshold_separates_floor_from_walls(calibration_dir):
     image = load_rgb(calibration_dir / "example_grid1.jpg")
     terrain = color_thresh(image, CONFIG.terrain_low, CONFIG.terrain_high)
