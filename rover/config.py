@@ -172,14 +172,13 @@ class MappingConfig:
     # not navigable while any quarter's floor share is below wall_part_share: a quarter that is
     # wall vetoes the cell however much of the rest is floor (0: off). With the shaded floor
     # (perception.shade_low) the seen floor reaches the walls' feet, and 0.3 keeps fidelity >= 97.3%
-    # and every mapped target on all six real recordings; 0.27-0.30 with obstacle_weight 0.9-1.3
-    # all do, 0.33 leaves Chesterfun a cell short and 0.25 puts udacity at 97.0%
-    # (README, "Perception on real recordings").
+    # and every mapped target on all six real recordings; 0.27-0.33 with obstacle_weight 0.9-1.3
+    # all do, with Chesterfun at exactly its target at 0.33 (README, "Perception on real recordings").
     wall_part_share: float = 0.3
-    # The quarters gather the votes of every wall_part_every-th mapped frame only: frames follow each
-    # other within centimetres (25 a second), and a quarter's floor share is a ratio of votes, so
-    # thinning them changes it little (2: the same targets met, lowest fidelity 97.3%) and halves
-    # the rule's cost per frame on average.
+    # The quarters gather the votes of every wall_part_every-th mapped frame only (counted per map):
+    # frames follow each other within centimetres (25 a second), and a quarter's floor share is a
+    # ratio of votes, so thinning them changes it little (2: the same targets met, lowest fidelity
+    # 97.3%) and halves the map's cost of the rule per frame on average.
     wall_part_every: int = 2
     # The same two for the evidence the decision plans paths and exploration on (decision's
     # passable_share and min_evidence read it): a path may cross a cell partly floor, and the

@@ -324,8 +324,6 @@ class Perceiver:
         # With mapping.wall_part_share the points are placed in 0.5 m units: truncated they give the
         # quarter-cells, and halved by a shift the cells (doubling a float is exact: the same cells).
         self._parts = mapping.wall_part_share > 0
-        self._part_every = mapping.wall_part_every
-        self._mapped_frames = 0  # frames mapped so far: the quarters are placed on every wall_part_every-th
         self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
         self._shade = (np.array(config.shade_low, np.uint8), self._terrain[1])
         side = 2 * config.shade_reach + 1
@@ -414,7 +412,8 @@ class Perceiver:
             height = rows.shape[0]
             eroded = cv2.erode(rows.reshape(height, -1), _CHANNEL_RUN, anchor=(0, 0))
             darkest = cv2.extractChannel(eroded.reshape(rows.shape), 0)
-            bright, shaded = (cv2.threshold(darkest, bound, 255, cv2.THRESH_BINARY)[1] for bound in self._darkest_bounds)
+            bright, shaded = (cv2.threshold(darkest, bound, 255, cv2.THRESH_BINARY)[1]
+                              for bound in self._darkest_bounds)
         return cv2.bitwise_and(shaded, cv2.dilate(bright, self._shade_kernel))[first_row - top:]
 
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
@@ -446,9 +445,7 @@ class Perceiver:
             perception.mapped = True
             perception.origin = (pose.x, pose.y)
             classes = flat.take(self._lattice)
-            gather_parts = self._parts and self._mapped_frames % self._part_every == 0
-            self._mapped_frames += 1
-            cells, parts, on_map = self._world_cells(pose, gather_parts)
+            cells, parts, on_map = self._world_cells(pose)
             navigable, obstacle = classes == NAVIGABLE, classes == OBSTACLE
             if on_map is not None:
                 navigable &= on_map
@@ -461,9 +458,9 @@ class Perceiver:
             self._locate_rocks(rock, terrain, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, pose: Pose, gather_parts: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    def _world_cells(self, pose: Pose) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """(flat world cell y·size + x of every lattice point, their flat 0.5 m quarter-cells on the
-        (2·size)² grid or None unless ``gather_parts`` (with mapping.wall_part_share on), which of them lie on the map; None
+        (2·size)² grid or None when mapping.wall_part_share is off, which of them lie on the map; None
         when all do, as for any rover more than map_range + 1 m inside the map).
 
         :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
@@ -476,10 +473,9 @@ class Perceiver:
         if self._parts:  # 2·(world + 1 m) truncated is floor(2·world) + 2 on the map
             world += np.complex64(complex(2.0 * (pose.x + 1.0), 2.0 * (pose.y + 1.0)))
             xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
-            if gather_parts:
-                parts = yi * (2 * size)
-                parts += xi
-                parts -= 4 * size + 2
+            parts = yi * (2 * size)
+            parts += xi
+            parts -= 4 * size + 2
             xi >>= 1  # floor(x2 / 2): the cell holding the quarter (off-map points stay off-map)
             yi >>= 1
         else:
@@ -595,8 +591,9 @@ class WorldMap:
     evidence is larger; unknown when neither channel has evidence.
 
     With mapping.wall_part_share > 0 the same votes are also gathered per 0.5 m quarter-cell
-    (:attr:`part_evidence`), and a cell with a quarter whose floor share is below wall_part_share is
-    not navigable (map_bw counts a cell as floor only when the whole of it is).
+    (:attr:`part_evidence`, from every mapping.wall_part_every-th frame that brings quarters), and a
+    cell with a quarter whose floor share is below wall_part_share is not navigable (map_bw counts a
+    cell as floor only when the whole of it is).
 
     The decision plans on a second set of the same evidence, :attr:`drive_evidence`, weighed and
     faded by its own mapping.drive_* law.
@@ -631,6 +628,7 @@ class WorldMap:
         self._navigable = np.zeros((size, size), np.uint8)
         # 0/255 per cell: a quarter of it walled (wall_part_share), updated where quarters get votes
         self._walled_cells = np.zeros((size, size), np.uint8) if parts else None
+        self._part_frames = 0  # frames that brought quarters: every wall_part_every-th of them votes
         self._redraw_all = False
         self._ground_cells: int | None = 0  # ground_cells(), kept up to date by add(); None: count anew
         self.rocks: list[LocatedRock] = []
@@ -671,7 +669,7 @@ class WorldMap:
             votes[:2] *= share
             rows = slice(low // self.size, (high - 1) // self.size + 1)
             index, votes = (cells + self._vote_planes).reshape(-1), votes.reshape(-1)
-            parts_voted = self._part_planes is not None and (perception.nav_parts.size or perception.obs_parts.size)
+            parts_voted = self._part_vote_due(perception)
             if parts_voted:  # the quarters' votes join the same scatter
                 index, votes = self._with_part_votes(perception, rows, falloff[0, 0], index, votes)
             band = self._planes[2, rows]
@@ -684,6 +682,14 @@ class WorldMap:
             self._draw(rows, rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
+
+    def _part_vote_due(self, perception: Perception) -> bool:
+        """Whether this frame's quarters vote: with wall_part_share on, every wall_part_every-th frame
+        that brings any (counted per map, so a fresh map starts afresh)."""
+        if self._part_planes is None or not (perception.nav_parts.size or perception.obs_parts.size):
+            return False
+        self._part_frames += 1
+        return (self._part_frames - 1) % self.mapping.wall_part_every == 0
 
     def _vote_law(self) -> tuple[np.ndarray, np.ndarray]:
         """(2, 1) columns for the reported and the drive evidence: -1 / vote scale (0 for no fading),

@@ -120,7 +120,8 @@ def test_shaded_floor_by_the_walls_is_floor_and_the_walls_stay_walls(recordings_
         return counts[:, 0] / counts.sum(axis=1)
 
     shipped = PerceptionConfig()
-    (floor_seen, wall_as_floor), (plain_floor_seen, _) = shares(shipped), shares(dataclasses.replace(shipped, shade_reach=0))
+    floor_seen, wall_as_floor = shares(shipped)
+    plain_floor_seen, _ = shares(dataclasses.replace(shipped, shade_reach=0))
     assert floor_seen >= 0.6 and floor_seen >= plain_floor_seen + 0.08
     assert wall_as_floor < 0.005
 
@@ -136,7 +137,8 @@ def test_the_udacity_rock_lies_on_its_spawn_point(dataset_dir, spawns_csv, tmp_p
 def test_a_walled_quarter_vetoes_edge_cells_of_a_real_recording(recordings_dir, ground_truth_path):
     """mapping.wall_part_share on the real mnbf9rca recording, the cell law alike: the veto only takes
     cells off the navigable map, and most of those it takes are not floor in map_bw (edge cells
-    partly wall), so fidelity rises (97.2 -> 98.3% at the shipped obstacle_weight)."""
+    partly wall), so fidelity rises (94.5 -> 96.1% with the shaded floor at the shipped obstacle_weight;
+    the shipped wall_part_share of 0.3 takes it to 97.9%)."""
     truth = load_ground_truth(ground_truth_path, 200) > 0
     recording = read_recording(recordings_dir / "mnbf9rca")
     plain, vetoing = (replay(recording, dataclasses.replace(Config(), mapping=MappingConfig(wall_part_share=share)),

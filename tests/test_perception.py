@@ -100,7 +100,8 @@ def test_no_rock_in_the_grid_images(calibration_dir, name):
     assert perception.rock_dist is None and perception.rocks_world == []
 
 
-@pytest.mark.parametrize("terrain_low, shade_low", [((160, 160, 160), (140, 140, 140)), ((165, 160, 150), (150, 140, 120)),
+@pytest.mark.parametrize("terrain_low, shade_low", [((160, 160, 160), (140, 140, 140)),
+                                                   ((165, 160, 150), (150, 140, 120)),
                                                    ((160, 160, 160), (160, 160, 160)), ((1, 1, 1), (0, 0, 0))])
 def test_shaded_floor_is_dim_floor_next_to_bright_floor(dataset_dir, terrain_low, shade_low):
     """terrain_mask on a real frame, rows from 70 down: bright floor (>= terrain_low in every channel), and
@@ -311,7 +312,8 @@ def test_a_walled_quarter_keeps_a_mostly_floor_cell_off_the_navigable_map():
     frame = Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
                        nav_cells=np.full(30, cell), obs_cells=np.full(10, cell),
                        nav_parts=np.repeat(quarters[:3], 10), obs_parts=np.full(10, quarters[3]), origin=(2.5, 2.0))
-    plain, vetoing = (WorldMap(size, MappingConfig(world_size=size, wall_part_share=share)) for share in (0.0, 0.09))
+    plain, vetoing = (WorldMap(size, MappingConfig(world_size=size, wall_part_share=share, wall_part_every=1))
+                      for share in (0.0, 0.09))
     for world in (plain, vetoing):
         world.add(frame)
     assert plain.navigable_mask()[5, 2] and plain.part_evidence is None
@@ -337,20 +339,26 @@ def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
             assert np.array_equal((y2 // 2) * config.world_size + x2 // 2, cells)
 
 
-def test_quarters_are_placed_on_every_wall_part_every_th_mapped_frame(dataset_dir):
-    """With wall_part_every 2 the mapped frames alternate with and without quarters (a frame tilted
-    beyond max_tilt is not mapped and does not count); the cells are the same either way."""
+def test_quarters_vote_on_every_wall_part_every_th_frame_of_a_map(dataset_dir):
+    """With wall_part_every 2 a map takes the quarters of its 1st, 3rd, 5th... frame that brings any (a
+    frame tilted beyond max_tilt brings none and does not count); a fresh map counts afresh, so the
+    same frames give the same map whatever the perceiver saw before."""
     image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
-    every_frame = Perceiver(CONFIG, MappingConfig(wall_part_share=0.09, wall_part_every=1))
-    thinned = Perceiver(CONFIG, MappingConfig(wall_part_share=0.09, wall_part_every=2))
+    mapping = MappingConfig(wall_part_share=0.09, wall_part_every=2)
+    perceiver = Perceiver(CONFIG, mapping)
     level, tilted = Pose(100.3, 87.8, 31.0), Pose(100.3, 87.8, 31.0, 10.0, 0.0)
-    gathered = []
-    for pose in (level, level, tilted, level, level):
-        perception = thinned.perceive(image, pose)
-        gathered.append(perception.nav_parts.size > 0)
-        if perception.mapped:
-            assert np.array_equal(perception.nav_cells, every_frame.perceive(image, pose).nav_cells)
-    assert gathered == [True, False, False, True, False]
+    frames = [perceiver.perceive(image, pose) for pose in (level, tilted, level, level)]
+    assert [f.nav_parts.size > 0 for f in frames] == [True, False, True, True]
+    world, single = WorldMap(200, mapping), WorldMap(200, mapping)
+    quarters_after = []
+    for frame in frames:
+        world.add(frame)
+        quarters_after.append(world.part_evidence.sum())
+    assert quarters_after[0] > 0 and quarters_after[1] == quarters_after[0]  # the tilted frame: no quarters
+    assert quarters_after[2] == quarters_after[1] and quarters_after[3] > quarters_after[2]  # 2nd skipped, 3rd votes
+    single.add(frames[3])
+    assert single.part_evidence.sum() > 0  # a fresh map takes its first frame's quarters
+    assert np.array_equal(world.navigable_mask(), navigable_cells(world.image()))
 
 
 def test_near_views_outvote_far_ones():
