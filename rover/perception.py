@@ -35,6 +35,7 @@ TOP_DOWN_HEIGHT, TOP_DOWN_WIDTH = 160, 320  # [px] the rover-centric top-down vi
 # Class codes of the per-pixel label image; 0 = not in view.
 OBSTACLE, ROCK, NAVIGABLE = 1, 2, 3
 _VISION_CODES = (float(OBSTACLE), float(ROCK), float(NAVIGABLE), 0.0)  # vision_image's channels, in order
+_CHANNEL_RUN = np.ones((1, 3), np.uint8)  # an RGB pixel's three bytes in a row of bytes
 # [votes] evidence drawn at full brightness in the map image: obstacle, rock, navigable (medians on a
 # Unity mission's known cells: 1.2 obstacle, 18 navigable)
 MAP_FULL_VOTES = (6.0, 3.0, 20.0)
@@ -324,6 +325,15 @@ class Perceiver:
         # quarter-cells, and halved by a shift the cells (doubling a float is exact: the same cells).
         self._parts = mapping.wall_part_share > 0
         self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
+        self._shade = (np.array(config.shade_low, np.uint8), self._terrain[1])
+        side = 2 * config.shade_reach + 1
+        self._shade_kernel = np.ones((side, side), np.uint8) if config.shade_reach > 0 else None
+        # With the same lower bound in every channel and no upper one (as shipped), both floor masks are
+        # thresholds of each pixel's darkest channel: one pass instead of two three-channel inRange calls.
+        self._darkest_bounds = None
+        if (len(set(config.terrain_low)) == 1 and len(set(config.shade_low)) == 1
+                and tuple(config.terrain_high) == (255, 255, 255)):
+            self._darkest_bounds = (config.terrain_low[0] - 1, config.shade_low[0] - 1)  # threshold keeps > bound
         self._rock = (np.array(config.rock_low, np.uint8), np.array(config.rock_high, np.uint8))
         self._td_to_ground = top_down_to_ground(config)
         rows, cols = np.mgrid[0:TOP_DOWN_HEIGHT, 0:TOP_DOWN_WIDTH]
@@ -384,6 +394,28 @@ class Perceiver:
         top = _clipped_top(quad, IMAGE_WIDTH - 1, IMAGE_HEIGHT - 1)
         return 0 if top is None else min(max(math.floor(top) - 1, 0), IMAGE_HEIGHT - 1)
 
+    def terrain_mask(self, image: np.ndarray, first_row: int = 0) -> np.ndarray:
+        """0/255 uint8 mask of the floor in an RGB image's rows from ``first_row`` down: within
+        terrain_low..terrain_high, or in shade (within shade_low..terrain_high) with such a pixel
+        within shade_reach px, rows above first_row included (the same mask as the whole image's).
+
+        As shade_low <= terrain_low, the bright floor is in shade's range and in its own dilation,
+        so the mask is shade's range within the bright floor's dilation."""
+        if self._shade_kernel is None:
+            return cv2.inRange(image[first_row:], *self._terrain)
+        top = max(first_row - self.config.shade_reach, 0)
+        rows = image[top:]
+        if self._darkest_bounds is None:
+            bright, shaded = cv2.inRange(rows, *self._terrain), cv2.inRange(rows, *self._shade)
+        else:
+            # Each row's bytes eroded by three, anchored at the first: at byte 3·u the darkest channel of pixel u.
+            height = rows.shape[0]
+            eroded = cv2.erode(rows.reshape(height, -1), _CHANNEL_RUN, anchor=(0, 0))
+            darkest = cv2.extractChannel(eroded.reshape(rows.shape), 0)
+            bright, shaded = (cv2.threshold(darkest, bound, 255, cv2.THRESH_BINARY)[1]
+                              for bound in self._darkest_bounds)
+        return cv2.bitwise_and(shaded, cv2.dilate(bright, self._shade_kernel))[first_row - top:]
+
     def warp(self, image: np.ndarray, pose: Pose) -> np.ndarray:
         """The camera image warped to the top-down view for this pose (for display)."""
         _, td_to_image, _ = self.homographies(pose)
@@ -395,7 +427,7 @@ class Perceiver:
         cfg = self.config
         to_ground, td_to_image, first_row = self.homographies(pose)
         ground = image[first_row:]  # rows above never reach the top-down view
-        terrain = cv2.inRange(ground, *self._terrain)
+        terrain = self.terrain_mask(image, first_row)
         rock = cv2.inRange(ground, *self._rock)
         # Labels 1 + 2·terrain + rock (masks are 0/255, so their bits 2 and 1): 1 obstacle, 2 rock,
         # 3 navigable (4, both, cannot happen with terrain's bright blue and rock's dark blue); 0 =
@@ -559,8 +591,9 @@ class WorldMap:
     evidence is larger; unknown when neither channel has evidence.
 
     With mapping.wall_part_share > 0 the same votes are also gathered per 0.5 m quarter-cell
-    (:attr:`part_evidence`), and a cell with a quarter whose floor share is below wall_part_share is
-    not navigable (map_bw counts a cell as floor only when the whole of it is).
+    (:attr:`part_evidence`, from every mapping.wall_part_every-th frame that brings quarters), and a
+    cell with a quarter whose floor share is below wall_part_share is not navigable (map_bw counts a
+    cell as floor only when the whole of it is).
 
     The decision plans on a second set of the same evidence, :attr:`drive_evidence`, weighed and
     faded by its own mapping.drive_* law.
@@ -593,6 +626,9 @@ class WorldMap:
         self._law: tuple[MappingConfig, np.ndarray, np.ndarray] | None = None  # _vote_law()'s cache
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
+        # 0/255 per cell: a quarter of it walled (wall_part_share), updated where quarters get votes
+        self._walled_cells = np.zeros((size, size), np.uint8) if parts else None
+        self._part_frames = 0  # frames that brought quarters: every wall_part_every-th of them votes
         self._redraw_all = False
         self._ground_cells: int | None = 0  # ground_cells(), kept up to date by add(); None: count anew
         self.rocks: list[LocatedRock] = []
@@ -633,16 +669,27 @@ class WorldMap:
             votes[:2] *= share
             rows = slice(low // self.size, (high - 1) // self.size + 1)
             index, votes = (cells + self._vote_planes).reshape(-1), votes.reshape(-1)
-            if self._part_planes is not None:  # the quarters' votes join the same scatter
+            parts_voted = self._part_vote_due(perception)
+            if parts_voted:  # the quarters' votes join the same scatter
                 index, votes = self._with_part_votes(perception, rows, falloff[0, 0], index, votes)
             band = self._planes[2, rows]
             before = cv2.countNonZero(band) if self._ground_cells is not None else 0
             self._store[index] += votes
             if self._ground_cells is not None:
                 self._ground_cells += cv2.countNonZero(band) - before
+            if parts_voted:
+                self._walled_cells[rows] = self._walled(rows)
             self._draw(rows, rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
+
+    def _part_vote_due(self, perception: Perception) -> bool:
+        """Whether this frame's quarters vote: with wall_part_share on, every wall_part_every-th frame
+        that brings any (counted per map, so a fresh map starts afresh)."""
+        if self._part_planes is None or not (perception.nav_parts.size or perception.obs_parts.size):
+            return False
+        self._part_frames += 1
+        return (self._part_frames - 1) % self.mapping.wall_part_every == 0
 
     def _vote_law(self) -> tuple[np.ndarray, np.ndarray]:
         """(2, 1) columns for the reported and the drive evidence: -1 / vote scale (0 for no fading),
@@ -695,11 +742,9 @@ class WorldMap:
         view.flags.writeable = False
         return view
 
-    def _walled(self, rows: slice) -> np.ndarray | None:
+    def _walled(self, rows: slice) -> np.ndarray:
         """0/255 uint8 per cell of the rows: a quarter of it has a floor share below wall_part_share
-        (None when that rule is off)."""
-        if self._part_planes is None:
-            return None
+        (with that rule on)."""
         share = self.mapping.wall_part_share
         obs, nav = (plane[2 * rows.start:2 * rows.stop] for plane in self._part_planes)
         # floor share < s  <=>  nav·(1 - s) < s·obs; never true of an unseen quarter
@@ -755,8 +800,7 @@ class WorldMap:
         mapping.wall_part_share, no quarter of the cell walled)."""
         obs, _, nav = self._planes
         mask = (nav > 0) & (nav >= obs)
-        walled = self._walled(slice(0, self.size))
-        return mask if walled is None else mask & (walled == 0)
+        return mask if self._walled_cells is None else mask & (self._walled_cells == 0)
 
     def obstacle_mask(self) -> np.ndarray:
         """(size, size) bool, row = y: obstacle evidence exceeds navigable evidence."""
@@ -807,9 +851,8 @@ class WorldMap:
         obs, rock, nav = (plane[rows] for plane in self._planes)
         image = self._image[rows]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
-        walled = self._walled(rows)
-        if walled is not None:
-            nav_wins = cv2.subtract(nav_wins, walled)  # 0/255 masks: nav_wins and not walled
+        if self._walled_cells is not None:
+            nav_wins = cv2.subtract(nav_wins, self._walled_cells[rows])  # 0/255 masks: nav_wins and not walled
         image[..., 0] = cv2.subtract(_scaled(obs, MAP_FULL_VOTES[0]), nav_wins)  # 0 where nav_wins is 255
         navigable = cv2.bitwise_and(_scaled(nav, MAP_FULL_VOTES[2]),
                                     cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))

@@ -100,6 +100,26 @@ def test_no_rock_in_the_grid_images(calibration_dir, name):
     assert perception.rock_dist is None and perception.rocks_world == []
 
 
+@pytest.mark.parametrize("terrain_low, shade_low", [((160, 160, 160), (140, 140, 140)),
+                                                   ((165, 160, 150), (150, 140, 120)),
+                                                   ((160, 160, 160), (160, 160, 160)), ((1, 1, 1), (0, 0, 0))])
+def test_shaded_floor_is_dim_floor_next_to_bright_floor(dataset_dir, terrain_low, shade_low):
+    """terrain_mask on a real frame, rows from 70 down: bright floor (>= terrain_low in every channel), and
+    pixels >= shade_low with bright floor within shade_reach px (a square), the rows above 70 included."""
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[120])
+    config = dataclasses.replace(CONFIG, terrain_low=terrain_low, shade_low=shade_low, shade_reach=3)
+    bright, shaded = ((image >= np.array(low)).all(axis=2) for low in (terrain_low, shade_low))
+    padded = np.pad(bright, 3)
+    near = np.zeros_like(bright)
+    for dy in range(7):
+        for dx in range(7):
+            near |= padded[dy:dy + 160, dx:dx + 320]
+    expected = (shaded & near)[70:]
+    mask = Perceiver(config).terrain_mask(image, 70)
+    assert mask.shape == (90, 320) and np.array_equal(mask > 0, expected)
+    assert np.count_nonzero(expected) > np.count_nonzero(bright[70:]) or terrain_low == shade_low
+
+
 def test_terrain_threshold_separates_floor_from_walls(calibration_dir):
     image = load_rgb(calibration_dir / "example_grid1.jpg")
     terrain = color_thresh(image, CONFIG.terrain_low, CONFIG.terrain_high)
@@ -292,7 +312,8 @@ def test_a_walled_quarter_keeps_a_mostly_floor_cell_off_the_navigable_map():
     frame = Perception(np.zeros((160, 320, 3), np.uint8), empty, empty, empty, empty,
                        nav_cells=np.full(30, cell), obs_cells=np.full(10, cell),
                        nav_parts=np.repeat(quarters[:3], 10), obs_parts=np.full(10, quarters[3]), origin=(2.5, 2.0))
-    plain, vetoing = (WorldMap(size, MappingConfig(world_size=size, wall_part_share=share)) for share in (0.0, 0.09))
+    plain, vetoing = (WorldMap(size, MappingConfig(world_size=size, wall_part_share=share, wall_part_every=1))
+                      for share in (0.0, 0.09))
     for world in (plain, vetoing):
         world.add(frame)
     assert plain.navigable_mask()[5, 2] and plain.part_evidence is None
@@ -307,7 +328,7 @@ def test_a_walled_quarter_keeps_a_mostly_floor_cell_off_the_navigable_map():
 
 def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
     """Every mapped point's 0.5 m quarter lies in its 1 m cell, for a rover inland and at the map's edge."""
-    config = MappingConfig(wall_part_share=0.09)
+    config = MappingConfig(wall_part_share=0.09, wall_part_every=1)
     perceiver = Perceiver(CONFIG, config)
     image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
     for pose in (Pose(100.3, 87.8, 31.0), Pose(3.2, 197.1, 300.0)):
@@ -316,6 +337,28 @@ def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
             assert cells.size == parts.size and cells.size > 0
             y2, x2 = np.divmod(parts, 2 * config.world_size)
             assert np.array_equal((y2 // 2) * config.world_size + x2 // 2, cells)
+
+
+def test_quarters_vote_on_every_wall_part_every_th_frame_of_a_map(dataset_dir):
+    """With wall_part_every 2 a map takes the quarters of its 1st, 3rd, 5th... frame that brings any (a
+    frame tilted beyond max_tilt brings none and does not count); a fresh map counts afresh, so the
+    same frames give the same map whatever the perceiver saw before."""
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    mapping = MappingConfig(wall_part_share=0.09, wall_part_every=2)
+    perceiver = Perceiver(CONFIG, mapping)
+    level, tilted = Pose(100.3, 87.8, 31.0), Pose(100.3, 87.8, 31.0, 10.0, 0.0)
+    frames = [perceiver.perceive(image, pose) for pose in (level, tilted, level, level)]
+    assert [f.nav_parts.size > 0 for f in frames] == [True, False, True, True]
+    world, single = WorldMap(200, mapping), WorldMap(200, mapping)
+    quarters_after = []
+    for frame in frames:
+        world.add(frame)
+        quarters_after.append(world.part_evidence.sum())
+    assert quarters_after[0] > 0 and quarters_after[1] == quarters_after[0]  # the tilted frame: no quarters
+    assert quarters_after[2] == quarters_after[1] and quarters_after[3] > quarters_after[2]  # 2nd skipped, 3rd votes
+    single.add(frames[3])
+    assert single.part_evidence.sum() > 0  # a fresh map takes its first frame's quarters
+    assert np.array_equal(world.navigable_mask(), navigable_cells(world.image()))
 
 
 def test_near_views_outvote_far_ones():
@@ -427,7 +470,7 @@ def test_rock_sightings_merge_and_count_as_located_only_from_places_apart():
 
 
 def test_located_rocks_need_consistent_sightings_and_a_satellite_is_not_a_second_rock():
-    world = WorldMap(200, dataclasses.replace(MAPPING, rock_max_spread=0.5))
+    world = WorldMap(200, dataclasses.replace(MAPPING, rock_max_spread=0.5, rock_merge_radius=1.5))
     for i, dx in enumerate([0.0, 0.8, -0.8, 0.8, -0.8, 0.8]):  # one cluster, its sightings scattered
         world.add_rock(50.0 + dx, 50.0, (45.0, 45.0 + i))
     assert world.rocks[0].sightings == 6 and world.rocks[0].spread == pytest.approx(0.718, abs=1e-3)
@@ -447,7 +490,7 @@ def test_thresholding_only_the_sampled_rows_changes_nothing(dataset_dir, pitch, 
     pose = Pose(100.0, 100.0, 30.0, pitch, roll)
     _, td_to_image, first_row = perceiver.homographies(pose)
     assert first_row > 40  # the sky and the far walls are skipped
-    full = (1 + 2 * color_thresh(image, CONFIG.terrain_low, CONFIG.terrain_high)
+    full = (1 + 2 * (perceiver.terrain_mask(image) // 255)
             + color_thresh(image, CONFIG.rock_low, CONFIG.rock_high)).astype(np.uint8)
     expected = cv2.warpPerspective(full, td_to_image, (320, 160), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
     assert np.array_equal(perceiver.perceive(image, pose).labels, expected)
