@@ -11,7 +11,7 @@ plus the Udacity test_dataset ($ROVER_UDACITY_DATA/test_dataset). Per recording:
   pixel agreement, the navigable share of open floor (> 1.5 m from a wall) real and rendered,
   and the image shift that agrees best;
 - dynamics (rover/sim/compare_dynamics.py): the logged commands run through our dynamics
-  from each logged state, when that module is present.
+  from each logged state on the same Unity world, when that module is present.
 
 It prints one table row per recording and a total (every compared frame pooled); --json OUT
 writes the same figures (schema in issue 10).
@@ -48,13 +48,14 @@ def default_recordings() -> list[Path]:
     return found
 
 
-def dynamics_figures_or_none(recording: Path) -> dict | None:
-    """simdyn's figures for a recording, or None while rover/sim/compare_dynamics.py is not there."""
+def dynamics_figures_or_none(recording: Path, world) -> dict | None:
+    """simdyn's figures for a recording, rolled out on ``world``, or None while rover/sim/compare_dynamics.py is
+    not there."""
     try:
         from rover.sim.compare_dynamics import dynamics_figures
     except ImportError:
         return None
-    return dynamics_figures(recording)
+    return dynamics_figures(recording, world=world)
 
 
 def camera_row(name: str, frames: int | str, camera: dict) -> str:
@@ -99,14 +100,15 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         parser.error(f"Unity world files not found: {', '.join(missing)} (set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)")
     cv2.setNumThreads(1)
-    comparison = CameraComparison(unity_world(*world_files))
+    world = unity_world(*world_files)
+    comparison = CameraComparison(world)
     results, all_scores, all_sums = {}, [], None
     for path in tqdm(recordings, desc="recordings", unit="recording", file=sys.stderr):
         usable, scores, sums = comparison.score_recording(path, args.frames)
         all_scores += scores
         all_sums = sums if all_sums is None else all_sums + sums
         entry = {"frames": usable, "camera": summarise(scores, sums)}
-        dynamics = dynamics_figures_or_none(path)
+        dynamics = dynamics_figures_or_none(path, world)
         if dynamics is not None:
             entry["dynamics"] = dynamics
         results[path.name] = entry

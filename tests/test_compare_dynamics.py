@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from rover.recording import read_recording
 from rover.sim.compare_dynamics import (CLASSES, dynamics_figures, fit_laws, frame_aligned, frame_time,
-                                        interval_samples, load_log, windows)
-from rover.sim.dynamics import SimParams
+                                        interval_samples, load_log, rollout, windows)
+from rover.sim.dynamics import SimParams, reported_speed
+from rover.sim.world import unity_world
 
 PARAMS = SimParams()
 EVERY = 2  # roll out every 2nd window: the suite stays fast, the figures stay representative
@@ -17,9 +20,16 @@ RECORDINGS = ("Chesterfun", "ancabilloni", "hmirzaei", "mnbf9rca", "rimoune")
 
 
 @pytest.fixture(scope="module")
-def figures(recordings_dir, dataset_dir):
+def world(ground_truth_path, unity_dir):
+    """The Unity world the recordings were driven in: the rollouts feel its wall feet's slopes."""
+    return unity_world(ground_truth_path, unity_dir / "terrain_height_zx_513.npy",
+                       unity_dir / "sample_spawn_points_xz.csv")
+
+
+@pytest.fixture(scope="module")
+def figures(recordings_dir, dataset_dir, world):
     paths = [recordings_dir / name for name in RECORDINGS] + [dataset_dir]
-    return {path.name: dynamics_figures(path, PARAMS, every=EVERY) for path in paths}
+    return {path.name: dynamics_figures(path, PARAMS, every=EVERY, world=world) for path in paths}
 
 
 def test_frame_time_reads_the_millisecond_timestamp_of_the_image_name():
@@ -39,8 +49,8 @@ def test_every_row_is_rolled_out_or_counted_with_its_reason(recordings_dir):
     assert set(found.classes) <= set(CLASSES)
 
 
-def test_laws_fitted_from_a_recording_match_the_measured_facts(recordings_dir):
-    fitted = fit_laws(interval_samples(frame_aligned(load_log(recordings_dir / "hmirzaei")), PARAMS), PARAMS)
+def test_laws_fitted_from_a_recording_match_the_measured_facts(recordings_dir, world):
+    fitted = fit_laws(interval_samples(frame_aligned(load_log(recordings_dir / "hmirzaei")), PARAMS, world), PARAMS)
     assert fitted["drive"]["accel_per_throttle"] == pytest.approx(0.887, abs=0.06)  # sim-facts §10
     assert fitted["drive"]["drag_per_speed"] == pytest.approx(0.068, abs=0.015)
     assert fitted["coasting"]["drag_per_speed"] == pytest.approx(0.058, abs=0.01)
@@ -78,3 +88,20 @@ def test_braking_and_steering_yaw_stay_at_their_measured_best(figures):
             assert braking["speed_err_p90"] <= 0.25, name
         steering = result["rollout_1s"]["steering"]  # 0.08-0.42 with the yaw rate's lag (0.61-0.72 without)
         assert math.isnan(steering["yaw_err_median_deg"]) or steering["yaw_err_median_deg"] <= 0.5, name
+
+
+def test_rollouts_feel_gravity_where_the_rover_runs_onto_a_wall_foot(recordings_dir, world):
+    """rimoune, csv rows 247-251: braking lightly (0.1) at 3.8 m/s it runs onto a wall foot, the Unity heights
+    pitching it up to 1.9 deg nose up; the real rover slows more than the drive laws on flat floor say."""
+    log = frame_aligned(load_log(recordings_dir / "rimoune"))
+    found, steps, flags = windows(log, PARAMS)
+    starts = [(start, end) for start, end in zip(found.starts, found.ends) if 247 <= log.row[start] <= 251]
+    assert len(starts) == 5
+
+    def errors(params):
+        return np.array([reported_speed(rollout(log, start, end, steps, flags[start], params, world), params)
+                         - log.speed[end] for start, end in starts])
+
+    with_gravity, without = errors(PARAMS), errors(replace(PARAMS, gravity=0.0))
+    assert np.all(np.abs(with_gravity) <= 0.12)  # 0.05-0.11 m/s
+    assert np.all(np.abs(with_gravity) < 0.7 * np.abs(without))  # 0.08-0.20 m/s without the pull

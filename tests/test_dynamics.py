@@ -233,3 +233,16 @@ def test_acceleration_pitches_the_nose_down_and_braking_up(world):
     accelerating = run(world, at_rest(world), Control(throttle=1.0), 1.0)
     braking = run(world, moving(world, 4.0), Control(brake=1.0), 0.5)
     assert braking.pitch < 0 < accelerating.pitch  # Unity's pitch: + nose down
+
+
+def test_gravity_pulls_the_rolling_rover_along_the_terrain(world):
+    n = world.heights.shape[0]
+    ramp = replace(world, heights=np.tile(np.linspace(0, 4, n, dtype=np.float32), (n, 1)))  # 2 % up towards +x
+    pull = PARAMS.gravity * math.sin(math.atan(0.02))  # 0.196 m/s^2
+    for yaw, sign in ((0.0, -1.0), (180.0, 1.0)):  # uphill, downhill
+        start = settle(moving(world, 2.0, yaw), PARAMS, ramp)
+        flat = run(world, moving(world, 2.0, yaw), Control(), 1.0)
+        sloped = run(ramp, start, Control(), 1.0)
+        assert reported_speed(sloped, PARAMS) - reported_speed(flat, PARAMS) == pytest.approx(sign * pull, abs=0.01)
+    parked = run(ramp, at_rest(ramp), Control(), 1.0)
+    assert reported_speed(parked, PARAMS) == 0.0  # below hold_speed the tyres hold the origin: no creep

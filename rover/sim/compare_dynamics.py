@@ -1,9 +1,11 @@
 """How far the simulator's drive laws are from Unity's, measured on real training-mode recordings.
 
 From each usable logged state the logged commands run through :func:`rover.sim.dynamics.transition`
-for one second, and the simulated speed and yaw are compared with the logged ones. Beside that,
-the drive laws are fitted straight from the recording (finite differences between frames), so a
-table can show our laws next to what the recording says.
+for one second on the Unity world the recordings were driven in (:func:`recorded_world`: its terrain
+heights, so the wall feet's slopes, its walls and boulders), and the simulated speed and yaw are
+compared with the logged ones. Beside that, the drive laws are fitted straight from the recording
+(finite differences between frames, gravity's pull along the terrain taken out), so a table can show
+our laws next to what the recording says.
 
 Usage: ``python -m rover.sim.compare_dynamics [RECORDING ...]`` prints one row per recording;
 :func:`dynamics_figures` gives the figures to benchmarks/sim_vs_real.py.
@@ -33,7 +35,8 @@ log holds a header line where a second take was appended), a duplicate timestamp
 step back in time, a ``pose_jump`` (a position or yaw change no drive explains: a teleport, or a
 collision that spins the rover, as on mnbf9rca's wall climbs), a row with an
 implausible field, or ground that is not flat (logged pitch or roll beyond ``MAX_TILT``: the Unity
-floor is flat, so a tilted rover is on a wall's slope or a rock, which is contact, not a drive law),
+floor is flat but for the wall feet, so a rover tilted that far is climbing a wall or a rock, which is
+contact more than a drive law),
 and when less than a second of clean log follows (``end_of_log``).
 """
 
@@ -54,8 +57,8 @@ import numpy as np
 
 from rover.recording import read_recording
 from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, brake_target,
-                                origin_speed, reported_speed, settle, transition)
-from rover.sim.world import World, flat_world
+                                origin_speed, reported_speed, settle, slope_acceleration, transition)
+from rover.sim.world import World, unity_world
 
 log = logging.getLogger(__name__)
 
@@ -230,10 +233,26 @@ def window_class(log: Log, start: int, end: int, turning: bool) -> str:
     return "at_rest"
 
 
+def data_dirs() -> tuple[Path, Path, Path]:
+    """($ROVER_RECORDINGS, $ROVER_UDACITY_DATA, $ROVER_UNITY_DATA): by default ../shared/udacity and its
+    siblings recordings and unity, as the tests and benchmarks find them."""
+    udacity = Path(os.environ.get("ROVER_UDACITY_DATA", Path(__file__).resolve().parents[3] / "shared" / "udacity"))
+    return (Path(os.environ.get("ROVER_RECORDINGS", udacity.parent / "recordings")), udacity,
+            Path(os.environ.get("ROVER_UNITY_DATA", udacity.parent / "unity")))
+
+
 @functools.lru_cache(maxsize=1)
-def open_floor() -> World:
-    """Flat floor without walls where recordings drive: the drive laws alone, no contact."""
-    return flat_world(wall_margin=0.5)
+def recorded_world() -> World:
+    """The Unity world every recording was driven in: its terrain heights (the wall feet's slopes), walls and
+    boulders, as the simulator builds it from $ROVER_UDACITY_DATA's map_bw.png and $ROVER_UNITY_DATA."""
+    _, udacity, unity = data_dirs()
+    files = (udacity / "calibration_images" / "map_bw.png", unity / "terrain_height_zx_513.npy",
+             unity / "sample_spawn_points_xz.csv")
+    missing = [str(path) for path in files if not path.is_file()]
+    if missing:
+        raise FileNotFoundError(f"Unity world files not found: {', '.join(missing)} "
+                                "(set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)")
+    return unity_world(*files)
 
 
 def pitch_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
@@ -320,11 +339,11 @@ def windows(log: Log, params: SimParams) -> tuple[Windows, np.ndarray, np.ndarra
     return found, steps, flags
 
 
-def rollout_errors(log: Log, params: SimParams,
+def rollout_errors(log: Log, params: SimParams, world: World,
                    every: int = 1) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], Counter]:
-    """Per class, (speed errors [m/s], yaw errors [deg]) of the 1 s rollouts; every ``every``-th window."""
+    """Per class, (speed errors [m/s], yaw errors [deg]) of the 1 s rollouts on ``world``; every ``every``-th
+    window."""
     found, steps, flags = windows(log, params)
-    world = open_floor()
     errors: dict[str, tuple[list, list]] = {kind: ([], []) for kind in CLASSES}
     for start, end, kind in list(zip(found.starts, found.ends, found.classes))[::every]:
         state = rollout(log, start, end, steps, flags[start], params, world)
@@ -362,14 +381,13 @@ def brake_runs(log: Log, clean: np.ndarray) -> list[tuple[int, int]]:
     return runs
 
 
-def brake_decel_at_1(log: Log, params: SimParams) -> dict[str, float]:
-    """Median deceleration [m/s^2] over runs of brake 1 in the log, and in our rollouts of them."""
+def brake_decel_at_1(log: Log, params: SimParams, world: World) -> dict[str, float]:
+    """Median deceleration [m/s^2] over runs of brake 1 in the log, and in our rollouts of them on ``world``."""
     steps = frame_steps(log, params)
     flags = turn_in_place_flags(log, params)
     clean = row_faults(log, params) == ""
     intervals = interval_faults(log)
     clean[1:] &= intervals == ""
-    world = open_floor()
     real, sim = [], []
     for first, last in brake_runs(log, clean):
         seconds = (steps[last] - steps[first]) * params.physics_dt
@@ -381,15 +399,19 @@ def brake_decel_at_1(log: Log, params: SimParams) -> dict[str, float]:
     return {"real": float(np.median(real)), "sim": float(np.median(sim)), "n": len(real)}
 
 
-def interval_samples(log: Log, params: SimParams) -> dict[str, np.ndarray]:
-    """Clean frame intervals: speed at the start, acceleration, yaw rate and the row's command."""
+def interval_samples(log: Log, params: SimParams, world: World) -> dict[str, np.ndarray]:
+    """Clean frame intervals: speed at the start, acceleration less gravity's pull along the terrain under the
+    wheels on ``world`` at the logged pose, yaw rate and the row's command."""
     steps = frame_steps(log, params)
     seconds = np.diff(steps) * params.physics_dt
     rows = row_faults(log, params) == ""
     ok = (interval_faults(log) == "") & rows[:-1] & rows[1:] & (seconds > 0)
     seconds = np.where(ok, seconds, np.nan)
+    slope = np.array([slope_acceleration(settle(BodyState(x=float(x), z=float(z), yaw=float(yaw)), params,
+                                                world).terrain_pitch, params)
+                      for x, z, yaw in zip(log.x[:-1][ok], log.z[:-1][ok], log.yaw[:-1][ok])])
     return {"v": log.speed[:-1][ok], "v_end": log.speed[1:][ok],
-            "accel": (np.diff(log.speed) / seconds)[ok],
+            "accel": (np.diff(log.speed) / seconds)[ok] - slope,
             "yaw_rate": (signed_angle(np.diff(log.yaw)) / seconds)[ok],
             "throttle": log.throttle[:-1][ok], "brake": log.brake[:-1][ok], "steer": log.steer[:-1][ok]}
 
@@ -444,12 +466,15 @@ def fit_laws(samples: dict[str, np.ndarray], params: SimParams) -> dict:
     return fitted
 
 
-def dynamics_figures(recording_dir: Path, params: SimParams = SimParams(), every: int = 1) -> dict:
-    """The benchmark's dynamics figures for one recording (benchmarks/sim_vs_real.py's schema)."""
+def dynamics_figures(recording_dir: Path, params: SimParams = SimParams(), every: int = 1,
+                     world: World | None = None) -> dict:
+    """The benchmark's dynamics figures for one recording (benchmarks/sim_vs_real.py's schema), rolled out on
+    ``world`` (default :func:`recorded_world`)."""
+    world = recorded_world() if world is None else world
     log = frame_aligned(load_log(Path(recording_dir)))
-    errors, skipped = rollout_errors(log, params, every)
-    return {"rollout_1s": summarise(errors), "brake_decel_at_1": brake_decel_at_1(log, params),
-            "fitted": fit_laws(interval_samples(log, params), params), "rows_skipped": dict(skipped)}
+    errors, skipped = rollout_errors(log, params, world, every)
+    return {"rollout_1s": summarise(errors), "brake_decel_at_1": brake_decel_at_1(log, params, world),
+            "fitted": fit_laws(interval_samples(log, params, world), params), "rows_skipped": dict(skipped)}
 
 
 def our_laws(params: SimParams) -> dict:
@@ -466,9 +491,7 @@ def our_laws(params: SimParams) -> dict:
 
 def default_recordings() -> list[Path]:
     """Every folder in $ROVER_RECORDINGS (default ../shared/recordings) and the Udacity test_dataset."""
-    repo = Path(__file__).resolve().parents[2]
-    recordings = Path(os.environ.get("ROVER_RECORDINGS", repo.parent / "shared" / "recordings"))
-    udacity = Path(os.environ.get("ROVER_UDACITY_DATA", repo.parent / "shared" / "udacity"))
+    recordings, udacity, _ = data_dirs()
     found = sorted(path for path in recordings.iterdir() if path.is_dir()) if recordings.is_dir() else []
     return found + [udacity / "test_dataset"]
 

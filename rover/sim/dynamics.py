@@ -3,8 +3,9 @@
 The Unity rover is a PhysX rigidbody on four WheelColliders; its wheel behaviour cannot be
 reproduced analytically (sim-facts §8), so this model follows what was measured instead: drive,
 coasting and brake laws and a share of the kinematic bicycle's yaw rate (reached with a lag that
-grows with speed), all fitted on the real recordings (rover.sim.compare_dynamics), the speed caps,
-and the exact turn-in-place and fixed-turn rules read from the C# sources. Contact with walls and
+grows with speed), all fitted on the real recordings (rover.sim.compare_dynamics), gravity along the
+terrain under the wheels, the speed caps, and the exact turn-in-place and fixed-turn rules read from
+the C# sources. Contact with walls and
 boulders is frictionless and pushes the body out of any penetration, as Unity's physics does
 (:func:`push_out`). :func:`transition` advances one physics step (0.02 s) and returns a new
 :class:`BodyState`; nothing is mutated.
@@ -26,6 +27,13 @@ class SimParams:
     """Physical constants of the simulated rover (sim-facts §2, §3); [E] marks this model's estimates."""
 
     physics_dt: float = 0.02  # [s] Unity fixed timestep
+    # [m/s^2] DynamicsManager gravity (sim-facts §2). It pulls the rolling rover along the terrain's pitch under
+    # its wheels (settle; 0 on the flat floor, so it acts on the wall feet only), where the Unity heights give the
+    # logged pitch (slope 0.87 / 1.18 of it in the 0.5-3 deg band on ancabilloni / rimoune). The 1 s rollouts on the
+    # Unity world that run onto a wall foot then slow as the recordings do (rimoune csv rows 247-251, braking 0.1
+    # at 3.8 m/s: 0.08-0.20 -> 0.05-0.11 m/s); worst recordings: coasting p90 0.101 -> 0.087 (rimoune), braking
+    # p90 0.182 -> 0.212 (ancabilloni, reversing into its brakes on a bumpy wall foot), accelerating 0.077 -> 0.067.
+    gravity: float = 9.81
     max_forward_speed: float = 5.0  # [m/s] moveSpeed
     max_reverse_speed: float = 2.0  # [m/s] maxReverseSpeed, the cap whenever throttle < 0
     # Drive laws, fitted on every recording together (python -m rover.sim.compare_dynamics, which prints
@@ -34,7 +42,11 @@ class SimParams:
     # 0.057-0.079). The motor alone would give 4 x 25 N m / 0.1485 m / 750 kg = 0.90 (sim-facts §2).
     drive_accel_per_throttle: float = 0.887  # [m/s^2]
     drive_drag_per_speed: float = 0.068  # [1/s]
-    reverse_accel_per_throttle: float = 0.75  # [m/s^2] throttle < 0: per-recording fits 0.63-0.95
+    # [m/s^2] throttle < 0: the pooled median of the 66 reversing intervals' (a + drag v) / throttle, gravity's
+    # pull along the terrain taken out (0.76 with it left in; per recording 0.63-0.89, most on wall feet). Left out
+    # in turn, the four reversing recordings give 0.69-0.84, and the held-out one's accelerating rollouts then err
+    # at most 0.023 / 0.069 m/s (median / p90).
+    reverse_accel_per_throttle: float = 0.81
     coast_drag_per_speed: float = 0.058  # [1/s] throttle = brake = 0: a = -0.058 v; fits 0.056-0.072
     # Brakes add min(gain * brake, limit) [m/s^2] to the centre of mass's deceleration while the wheels roll.
     # The limit puts the deceleration at brake 1, drag included, within 10% of ancabilloni's 2.94 and
@@ -251,16 +263,22 @@ def brake_deceleration(brake: float, params: SimParams) -> float:
 
 
 def longitudinal_speed(v: float, yaw_rate: float, control: Control, params: SimParams, dt: float,
-                       braking: float | None = None) -> float:
+                       braking: float | None = None, slope: float = 0.0) -> float:
     """Signed forward speed [m/s] after ``dt`` under the drive, coasting and brake laws, before the caps;
-    ``yaw_rate`` [deg/s] is the body's, whose lateral acceleration costs speed while driving."""
+    ``yaw_rate`` [deg/s] is the body's, whose lateral acceleration costs speed while driving, and ``slope``
+    [m/s^2] is gravity's pull along the heading (:func:`slope_acceleration`)."""
     if not control.motor_input:
-        return v * max(1.0 - params.coast_drag_per_speed * dt, 0.0)
+        return v * max(1.0 - params.coast_drag_per_speed * dt, 0.0) + slope * dt
     per_throttle = params.drive_accel_per_throttle if control.throttle >= 0 else params.reverse_accel_per_throttle
     cornering = math.copysign(params.cornering_drag * abs(v * math.radians(yaw_rate)), v)
-    new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v - cornering) * dt
+    new_v = v + (control.throttle * per_throttle - params.drive_drag_per_speed * v - cornering + slope) * dt
     stopping = (brake_deceleration(control.brake, params) if braking is None else braking) * dt
     return math.copysign(max(abs(new_v) - stopping, 0.0), new_v)
+
+
+def slope_acceleration(terrain_pitch: float, params: SimParams) -> float:
+    """[m/s^2] gravity's component along the heading on ground pitched ``terrain_pitch`` [deg, + nose down]."""
+    return params.gravity * math.sin(math.radians(terrain_pitch)) if terrain_pitch else 0.0
 
 
 def front_wheel_angle(speed: float, control: Control, params: SimParams) -> float:
@@ -467,11 +485,14 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         else:
             braking = brake_step(state.braking, control.brake, origin_speed(v, state.accel_pitch_rate, params),
                                  params, dt)
-            new_v = longitudinal_speed(v, state.yaw_rate, control, params, dt, braking)
+            slope = slope_acceleration(state.terrain_pitch, params)
+            new_v = longitudinal_speed(v, state.yaw_rate, control, params, dt, braking, slope)
             per_throttle = (params.drive_accel_per_throttle if control.throttle >= 0
                             else params.reverse_accel_per_throttle)
             drive = control.throttle * per_throttle if control.motor_input else 0.0
-            resistance = (new_v - v) / dt - drive  # the cap below scales the velocity, not the tyre forces
+            # gravity pulls at the centre of mass and pitches nothing; the cap below scales the velocity, not the
+            # tyre forces
+            resistance = (new_v - v) / dt - drive - slope
             cap = params.max_forward_speed if control.throttle >= 0 else params.max_reverse_speed
             new_v = max(-cap, min(cap, new_v))
             target = params.pitch_per_drive * drive + params.pitch_per_resistance * resistance
