@@ -28,11 +28,14 @@ class SimParams:
 
     physics_dt: float = 0.02  # [s] Unity fixed timestep
     # [m/s^2] DynamicsManager gravity (sim-facts §2). It pulls the rolling rover along the terrain's pitch under
-    # its wheels (settle; 0 on the flat floor, so it acts on the wall feet only), where the Unity heights give the
-    # logged pitch (slope 0.87 / 1.18 of it in the 0.5-3 deg band on ancabilloni / rimoune). The 1 s rollouts on the
-    # Unity world that run onto a wall foot then slow as the recordings do (rimoune csv rows 247-251, braking 0.1
-    # at 3.8 m/s: 0.08-0.20 -> 0.05-0.11 m/s); worst recordings: coasting p90 0.101 -> 0.087 (rimoune), braking
-    # p90 0.182 -> 0.212 (ancabilloni, reversing into its brakes on a bumpy wall foot), accelerating 0.077 -> 0.067.
+    # its wheels (settle; 0 on the flat floor, so it acts on the wall feet and walls only). The recordings show it
+    # where the rover climbs walls (the rollouts leave those rows out): frame to frame, driving or coasting at
+    # 3-6 / 6-12 / 12-40 deg of logged pitch, what the drive laws leave unexplained is 0.89 / 1.04 / 1.21 x
+    # g sin(pitch) (56 intervals of mnbf9rca and rimoune, correlation 0.69). On the wall feet the Unity heights give
+    # the logged pitch (slope 0.87 / 1.18 of it in the 0.5-3 deg band on ancabilloni / rimoune), and 1 s rollouts
+    # there on the Unity world slow as the recordings do (rimoune csv rows 247-251, braking 0.1 at 3.8 m/s onto a
+    # wall foot: 0.08-0.20 -> 0.05-0.11 m/s); worst recordings: coasting p90 0.101 -> 0.087 (rimoune), braking p90
+    # 0.182 -> 0.212 (ancabilloni, reversing into its brakes on a bumpy wall foot), accelerating 0.077 -> 0.067.
     gravity: float = 9.81
     max_forward_speed: float = 5.0  # [m/s] moveSpeed
     max_reverse_speed: float = 2.0  # [m/s] maxReverseSpeed, the cap whenever throttle < 0
@@ -401,14 +404,34 @@ def push_out(world: World, x: float, z: float, yaw: float, vx: float, vz: float,
     return x, z, yaw, vx, vz, touching
 
 
+def wheel_ground(world: World, x: float, z: float) -> float:
+    """[m] the ground a wheel at (x, z) rests on: the terrain's bilinear height, but beside an obstacle face (one
+    of the four cells it interpolates between is blocked) the lowest of the unblocked ones. The body's contact
+    keeps the footprint off blocked cells while its wheels may stand a few cm from a boulder's vertical face;
+    interpolating up that face would lift a wheel 0.3-0.4 m onto rock nothing rolls on (and tip the rover 15 deg,
+    which gravity would then hold it back by)."""
+    height = world.height_at_point(x, z)
+    if height <= 0.0:  # flat floor: no face among the four cells (every blocked cell stands above it)
+        return height
+    n = world.heights.shape[0]
+    col = min(max(math.floor(x / world.resolution - 0.5), 0), n - 2)
+    row = min(max(math.floor(z / world.resolution - 0.5), 0), n - 2)
+    blocked, heights = world.blocked, world.heights
+    cells = ((row, col), (row, col + 1), (row + 1, col), (row + 1, col + 1))
+    if not any(blocked.item(r, c) for r, c in cells):
+        return height
+    free = [heights.item(r, c) for r, c in cells if not blocked.item(r, c)]
+    return min(free) if free else height
+
+
 def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
-    """Elevation, terrain pitch and roll from the heights under the four wheels."""
+    """Elevation, terrain pitch and roll from the ground under the four wheels (:func:`wheel_ground`)."""
     if world.clearance_at(state.x, state.z) > reach(params):
         return replace(state, elevation=-params.origin_below_ground, terrain_pitch=0.0, roll=0.0)
     heading = math.radians(state.yaw)
     c, s = math.cos(heading), math.sin(heading)
     half = params.track / 2
-    fl, fr, rl, rr = (world.height_at_point(state.x + ahead * c - left * s, state.z + ahead * s + left * c)
+    fl, fr, rl, rr = (wheel_ground(world, state.x + ahead * c - left * s, state.z + ahead * s + left * c)
                       for ahead, left in ((params.wheel_ahead, half), (params.wheel_ahead, -half),
                                           (-params.wheel_behind, half), (-params.wheel_behind, -half)))
     pitch = math.degrees(math.atan2((rl + rr) / 2 - (fl + fr) / 2, params.wheelbase))
