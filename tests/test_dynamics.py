@@ -248,12 +248,14 @@ def test_gravity_pulls_the_rolling_rover_along_the_terrain(world):
     assert reported_speed(parked, PARAMS) == 0.0  # below hold_speed the tyres hold the origin: no creep
 
 
-def test_a_wheel_beside_a_boulder_face_stands_on_the_floor_not_on_the_face(world):
+def test_a_wheel_beside_a_boulder_face_stands_on_the_floor_but_rides_up_a_wall(world):
     """Generated world 5's neck: the contact holds the footprint 1-5 mm off a boulder whose edge rises 0.4 m
     within a cell; interpolating up it lifted the front right wheel 0.31-0.38 m and tipped the rover 12-15 deg."""
     heights, blocked = world.heights.copy(), world.blocked.copy()
     heights[:, 1006:1100], blocked[:, 1006:1100] = 0.4, True  # a vertical face at x = 100.6 m
-    faced = replace(world, heights=heights, blocked=blocked)
-    beside = settle(BodyState(x=100.6 - PARAMS.body_half_width - 0.003, z=100.0, yaw=90.0), PARAMS, faced)
+    boulder = replace(world, heights=heights, blocked=blocked, boulders=blocked)
+    beside = settle(BodyState(x=100.6 - PARAMS.body_half_width - 0.003, z=100.0, yaw=90.0), PARAMS, boulder)
     assert beside.terrain_pitch == 0.0 and beside.roll == 0.0
-    assert faced.height_at_point(100.59, 100.0) > 0.1 and wheel_ground(faced, 100.59, 100.0) == 0.0
+    assert boulder.height_at_point(100.59, 100.0) > 0.1 and wheel_ground(boulder, 100.59, 100.0) == 0.0
+    wall = replace(boulder, boulders=np.zeros_like(blocked))
+    assert wheel_ground(wall, 100.59, 100.0) == wall.height_at_point(100.59, 100.0)

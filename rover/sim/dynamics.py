@@ -405,23 +405,24 @@ def push_out(world: World, x: float, z: float, yaw: float, vx: float, vz: float,
 
 
 def wheel_ground(world: World, x: float, z: float) -> float:
-    """[m] the ground a wheel at (x, z) rests on: the terrain's bilinear height, but beside an obstacle face (one
-    of the four cells it interpolates between is blocked) the lowest of the unblocked ones. The body's contact
-    keeps the footprint off blocked cells while its wheels may stand a few cm from a boulder's vertical face;
-    interpolating up that face would lift a wheel 0.3-0.4 m onto rock nothing rolls on (and tip the rover 15 deg,
-    which gravity would then hold it back by)."""
+    """[m] the ground a wheel at (x, z) rests on: the terrain's bilinear height, but beside a boulder (one of the
+    four cells it interpolates between is a boulder's) the lowest of the others. A boulder is a rock standing on
+    the floor, its relief here a dome with a near-vertical edge, and the body's contact keeps the footprint only
+    mm off it while a wheel may stand 3 cm from its face: interpolating up that face lifted a wheel 0.3-0.4 m onto
+    rock nothing rolls on (generated world 5's neck: the rover tipped 12-15 deg, and gravity then held it back).
+    Walls are the terrain itself, which the wheels ride up (the recordings climb them to 29-38 deg)."""
     height = world.height_at_point(x, z)
-    if height <= 0.0:  # flat floor: no face among the four cells (every blocked cell stands above it)
+    if height <= 0.0 or world.boulders is None:  # flat floor: no boulder among the four cells (each stands above it)
         return height
     n = world.heights.shape[0]
     col = min(max(math.floor(x / world.resolution - 0.5), 0), n - 2)
     row = min(max(math.floor(z / world.resolution - 0.5), 0), n - 2)
-    blocked, heights = world.blocked, world.heights
+    boulders, heights = world.boulders, world.heights
     cells = ((row, col), (row, col + 1), (row + 1, col), (row + 1, col + 1))
-    if not any(blocked.item(r, c) for r, c in cells):
+    if not any(boulders.item(r, c) for r, c in cells):
         return height
-    free = [heights.item(r, c) for r, c in cells if not blocked.item(r, c)]
-    return min(free) if free else height
+    ground = [heights.item(r, c) for r, c in cells if not boulders.item(r, c)]
+    return min(ground) if ground else height
 
 
 def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
