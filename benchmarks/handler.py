@@ -243,7 +243,7 @@ def main() -> int:
     print(f"frames timed: {len(ours_times)} per handler ({args.passes} passes x {len(payloads)}); OpenCV threads: "
           f"ours {ours_threads}, baseline {default_threads}")
     print(f"handler  baseline median {base_ms:.3f} ms | ours median {ours_ms:.3f} ms | ratio ours/baseline "
-          f"{ours_ms / base_ms:.3f} (target <= 0.25)")
+          f"{ours_ms / base_ms:.3f} (target <= 0.24)")
     print(f"perception  baseline median {base_perceive_ms:.3f} ms | ours median {perceive_ms:.3f} ms "
           f"(target <= 1 ms) | ratio {perceive_ms / base_perceive_ms:.3f}")
     print(f"ours p90 {np.percentile(ours_times, 90) * 1e3:.3f} ms, baseline p90 {np.percentile(base_times, 90) * 1e3:.3f} ms")

@@ -138,6 +138,106 @@ def encode_jpeg_b64(rgb: np.ndarray, quality: int = 75) -> str:
     return pybase64.b64encode_as_string(jpeg)
 
 
+_SOF0, _SOS, _RST0, _DRI = 0xC0, 0xDA, 0xD0, b"\xff\xdd"  # JPEG markers (the byte after 0xFF; DRI whole)
+_MCU_ROWS = 16  # [px] an MCU row at 4:2:0
+
+
+def _jpeg_layout(jpeg: bytes) -> tuple[int, int, int]:
+    """(offset of the SOF0 segment, of the SOS segment, of the SOS segment's end) of a baseline JPEG as
+    simplejpeg writes it: marker segments, then one scan; ValueError when it is not laid out so."""
+    at, sof = 2, None
+    while at + 4 <= len(jpeg) and jpeg[at] == 0xFF:
+        marker, length = jpeg[at + 1], int.from_bytes(jpeg[at + 2:at + 4], "big")
+        if marker == _SOF0:
+            sof = at
+        elif marker == _SOS and sof is not None:
+            return sof, at, at + 2 + length
+        at += 2 + length
+    raise ValueError("not a single-scan baseline JPEG")
+
+
+class StripJpegEncoder:
+    """:func:`encode_jpeg_b64` for a picture redrawn frame after frame where a few parts change (the map
+    inset: the clock line, the metric lines, the band the frame voted in), re-encoding only the 16-row
+    strips (MCU rows at 4:2:0) that changed since the last picture.
+
+    The picture is written with a restart marker after every MCU row, so each row's entropy-coded data
+    stands on its own: colour conversion, subsampling and DCT work within an MCU row, the DC prediction
+    restarts at each marker and the Huffman tables are the standard ones, so a strip encoded as a
+    picture of its own carries the very bytes the whole picture would. The decoded pixels are those of
+    :func:`encode_jpeg_b64`'s picture, to the bit (tests/test_metrics.py checks this). When most strips
+    changed, the picture is encoded whole, as encode_jpeg_b64 does (and its strips one by one the next time).
+    """
+
+    def __init__(self, quality: int = 75, *, whole_share: float = 0.6):
+        self.quality = quality
+        self.whole_share = whole_share  # more than this share of the strips changed: encode the picture whole
+        self._previous: np.ndarray | None = None  # the last picture encoded
+        self._segments: list[bytes | None] = []  # per strip of it: its entropy-coded data; None: not kept
+        self._strip_headers: dict[int, bytes] = {}  # strip height -> the headers simplejpeg writes for it
+        self._header = b""  # the whole picture's: a strip's headers with its height and a restart interval
+        self._tables = b""  # the strips' headers less their height
+
+    def encode(self, rgb: np.ndarray) -> str:
+        """Base64 JPEG of ``rgb`` (uint8 (height, width, 3)), the picture ``encode_jpeg_b64(rgb, quality)`` gives."""
+        rgb = np.ascontiguousarray(rgb)
+        previous = self._previous
+        if previous is None or previous.shape != rgb.shape or rgb.dtype != np.uint8:
+            return self._encode_whole(rgb)
+        height = rgb.shape[0]
+        changed = np.logical_or.reduceat(np.not_equal(rgb.reshape(-1), previous.reshape(-1)),
+                                         np.arange(0, height, _MCU_ROWS) * rgb[0].nbytes).tolist()
+        if sum(changed) > self.whole_share * len(changed):
+            return self._encode_whole(rgb)
+        todo = [k for k, (new, kept) in enumerate(zip(changed, self._segments)) if new or kept is None]
+        for k in todo:
+            rows = rgb[k * _MCU_ROWS:(k + 1) * _MCU_ROWS]
+            strip = simplejpeg.encode_jpeg(rows, self.quality, colorspace="RGB", colorsubsampling="420")
+            header = self._strip_header(len(rows), strip)
+            if header is None or not strip.startswith(header):  # not the layout the splice relies on
+                return self._encode_whole(rgb)
+            self._segments[k] = strip[len(header):-2]  # between the headers and the end-of-image marker
+        np.copyto(previous, rgb)
+        parts = [self._header, self._segments[0]]
+        for k, segment in enumerate(self._segments[1:]):
+            parts += (bytes((0xFF, _RST0 + k % 8)), segment)
+        parts.append(b"\xff\xd9")
+        return pybase64.b64encode_as_string(b"".join(parts))
+
+    def _encode_whole(self, rgb: np.ndarray) -> str:
+        """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next picture on."""
+        jpeg = simplejpeg.encode_jpeg(rgb, self.quality, colorspace="RGB", colorsubsampling="420")
+        if self._previous is None or self._previous.shape != rgb.shape:
+            self._previous = np.empty_like(rgb)
+            self._strip_headers.clear()
+            self._header = b""
+        np.copyto(self._previous, rgb)
+        self._segments = [None] * -(-rgb.shape[0] // _MCU_ROWS)
+        return pybase64.b64encode_as_string(jpeg)
+
+    def _strip_header(self, rows: int, strip: bytes) -> bytes | None:
+        """The headers of a ``rows``-high strip's JPEG (None if it is not laid out as expected); the
+        whole picture's headers are built from the first strip's."""
+        header = self._strip_headers.get(rows)
+        if header is None:
+            try:
+                sof, sos, end = _jpeg_layout(strip)
+            except ValueError:
+                return None
+            header = strip[:end]
+            tables = header[:sof + 5] + header[sof + 7:]  # all but the height: the same for every strip
+            if not self._header:
+                height, width = self._previous.shape[:2]
+                restart = _DRI + (4).to_bytes(2, "big") + (-(-width // _MCU_ROWS)).to_bytes(2, "big")
+                self._header = header[:sof + 5] + height.to_bytes(2, "big") + header[sof + 7:sos] + restart + \
+                    header[sos:]
+                self._tables = tables
+            elif tables != self._tables:
+                return None
+            self._strip_headers[rows] = header
+        return header
+
+
 def map_overlay(worldmap_image: np.ndarray, ground_truth: np.ndarray | None = None,
                 truth_weight: float = 0.5) -> np.ndarray:
     """The world map north-up (uint8 RGB, row 0 = north), the ground truth added in green at ``truth_weight``."""
@@ -175,6 +275,7 @@ class InsetRenderer:
         self._lines: dict[tuple[str, int], np.ndarray] = {}  # (text, inset width) -> _line_raster
         self._metric_lines: dict[tuple[str, int], np.ndarray] = {}
         self._located: tuple[tuple, int, np.ndarray] | None = None  # ((detections, samples), count, mask)
+        self._map_encoder = StripJpegEncoder()  # the map inset changes in a few strips a frame; the vision one all over
         if prerender_metrics and self.truth is not None:
             width = self.truth.shape[1]
             for label, tenths in itertools.product(("Mapped", "Fidelity"), range(1001)):
@@ -248,7 +349,7 @@ class InsetRenderer:
         metrics = self.metrics(worldmap_image, navigable)
         inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=metrics,
                              located=located, collected=collected, samples=samples, located_mask=located_mask)
-        return encode_jpeg_b64(inset1), encode_jpeg_b64(inset_image2(vision_image))
+        return self._map_encoder.encode(inset1), encode_jpeg_b64(inset_image2(vision_image))
 
 
 def _metric_line(label: str, percent: float) -> str:

@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import base64
+import io
 
 import cv2
 import numpy as np
 import pytest
+import simplejpeg
+from PIL import Image
 
-from rover.perception import WorldMap
+from rover.config import Config
+from rover.perception import Perceiver, Pose, WorldMap
+from rover.recording import read_recording
 from rover.supporting_functions import (
-    InsetRenderer, create_output_images, inset_image1, inset_image2, located_samples, map_metrics, navigable_cells,
-    rocks_located,
+    InsetRenderer, StripJpegEncoder, create_output_images, encode_jpeg_b64, inset_image1, inset_image2,
+    load_ground_truth, located_samples, map_metrics, navigable_cells, rocks_located,
 )
 
 
@@ -61,6 +66,66 @@ def test_rocks_located_within_three_metres():
 
 def decode(b64: str) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(base64.b64decode(b64), np.uint8), cv2.IMREAD_COLOR)
+
+
+def pictures(insets: tuple[str, ...]) -> list[bytes]:
+    """The pixels base64 JPEG insets decode to (what the simulator shows; the bytes may differ)."""
+    return [decode(inset).tobytes() for inset in insets]
+
+
+def decoders(b64: str) -> list[np.ndarray]:
+    """A base64 JPEG decoded as RGB by libjpeg-turbo through OpenCV, Pillow and simplejpeg (the last
+    without fancy upsampling, the first two with it)."""
+    raw = base64.b64decode(b64)
+    return [cv2.cvtColor(cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB),
+            np.asarray(Image.open(io.BytesIO(raw)).convert("RGB")),
+            simplejpeg.decode_jpeg(raw, colorspace="RGB", fastupsample=True)]
+
+
+def same_picture(got: str, want: str) -> bool:
+    return all(np.array_equal(a, b) for a, b in zip(decoders(got), decoders(want)))
+
+
+def test_strip_encoder_gives_encode_jpeg_b64s_pictures_on_a_drive(dataset_dir, ground_truth_path):
+    """Map insets of 60 real frames of the Udacity dataset, mapped and drawn as the controller does:
+    each decodes, in three decoders, to the very pixels of encode_jpeg_b64's JPEG, and most are
+    spliced from a few re-encoded strips (restart markers), not encoded whole."""
+    config = Config()
+    perceiver, world = Perceiver(config.perception, config.mapping), WorldMap(200, config.mapping)
+    renderer = InsetRenderer(load_ground_truth(ground_truth_path), prerender_metrics=True)
+    encoder, spliced = StripJpegEncoder(), 0
+    for i, frame in enumerate(read_recording(dataset_dir).frames[100:160]):
+        image = cv2.cvtColor(cv2.imread(str(frame.image_path)), cv2.COLOR_BGR2RGB)
+        world.add(perceiver.perceive(image, Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)))
+        map_image, navigable = world.image_with_navigable()
+        inset = renderer.inset1(map_image, mission_time=0.04 * i, metrics=renderer.metrics(map_image, navigable))
+        got, want = encoder.encode(inset), encode_jpeg_b64(inset)
+        assert same_picture(got, want), i
+        spliced += b"\xff\xdd" in base64.b64decode(got)[:700]  # a restart interval in the headers
+    assert spliced >= 50
+
+
+def test_strip_encoder_follows_any_change_and_size():
+    """Pictures whose height and width are not multiples of 16, changed in one strip, in most strips,
+    in none, and resized: always encode_jpeg_b64's pixels; a picture mostly changed is encoded whole."""
+    rng = np.random.default_rng(7)
+    encoder = StripJpegEncoder()
+    picture = rng.integers(0, 256, (75, 53, 3), np.uint8)
+    sequence = [picture.copy()]
+    picture[70, 3] = 0  # the last, partial strip
+    sequence.append(picture.copy())
+    picture[20:33] = 255  # two strips
+    sequence += [picture.copy(), picture.copy()]  # and none
+    picture[:] = rng.integers(0, 256, picture.shape, np.uint8)  # all
+    sequence.append(picture.copy())
+    picture[0, 0] = 1  # the first strip, right after a whole encoding
+    sequence.append(picture.copy())
+    sequence += [np.zeros((16, 40, 3), np.uint8), np.full((16, 40, 3), 9, np.uint8), picture]  # new sizes
+    for i, rgb in enumerate(sequence):
+        got = encoder.encode(rgb)
+        assert same_picture(got, encode_jpeg_b64(rgb)), i
+        if i == 4:
+            assert got == encode_jpeg_b64(rgb)  # all strips changed: the plain JPEG
 
 
 def test_inset1_is_north_up_with_truth_and_text():
@@ -114,7 +179,7 @@ def test_renderer_given_the_maps_navigable_channel_draws_the_same_insets():
     assert 0 < derived.mapped_pct < 100 and 0 < derived.fidelity_pct < 100
     assert renderer.metrics(image, navigable) == derived
     vision = np.zeros((160, 320, 3), np.uint8)
-    assert renderer.render(image, vision, navigable=navigable) == renderer.render(image, vision)
+    assert pictures(renderer.render(image, vision, navigable=navigable)) == pictures(renderer.render(image, vision))
 
 
 def test_prerendered_metric_lines_are_the_lines_putText_draws():
@@ -144,8 +209,8 @@ def test_a_renderer_reused_frame_after_frame_follows_the_detections():
     samples = ((20.0, 30.0), (120.5, 80.2))
     reused = InsetRenderer()
     for detections in ([], [(20.5, 31.0)], [(20.5, 31.0)], [(20.5, 31.0), (121.0, 80.0)], [(50.0, 50.0)]):
-        assert reused.render(image, vision, detections=detections, samples=samples) == \
-            InsetRenderer().render(image, vision, detections=detections, samples=samples)
+        assert pictures(reused.render(image, vision, detections=detections, samples=samples)) == \
+            pictures(InsetRenderer().render(image, vision, detections=detections, samples=samples))
     inset = cv2.imdecode(np.frombuffer(base64.b64decode(reused.render(
         image, vision, detections=[(20.5, 31.0)], samples=samples)[0]), np.uint8), cv2.IMREAD_COLOR)
     assert inset[199 - 30, 20].min() > 200  # the located sample's white square, north-up
