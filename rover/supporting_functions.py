@@ -184,9 +184,12 @@ class StripJpegEncoder:
         previous = self._previous
         if previous is None or previous.shape != rgb.shape or rgb.dtype != np.uint8:
             return self._encode_whole(rgb)
-        height = rgb.shape[0]
-        changed = np.logical_or.reduceat(np.not_equal(rgb.reshape(-1), previous.reshape(-1)),
-                                         np.arange(0, height, _MCU_ROWS) * rgb[0].nbytes).tolist()
+        # A strip is 16 rows of 3 bytes a pixel: a whole number of 8-byte words (and so is any uint8 picture
+        # whose size is), compared as such.
+        word = np.uint64 if rgb.nbytes % 8 == 0 else np.uint8
+        starts = np.arange(0, rgb.shape[0], _MCU_ROWS) * (rgb[0].nbytes // np.dtype(word).itemsize)
+        changed = np.logical_or.reduceat(np.not_equal(rgb.reshape(-1).view(word), previous.reshape(-1).view(word)),
+                                         starts).tolist()
         if sum(changed) > self.whole_share * len(changed):
             return self._encode_whole(rgb)
         todo = [k for k, (new, kept) in enumerate(zip(changed, self._segments)) if new or kept is None]
@@ -197,7 +200,7 @@ class StripJpegEncoder:
             if header is None or not strip.startswith(header):  # not the layout the splice relies on
                 return self._encode_whole(rgb)
             self._segments[k] = strip[len(header):-2]  # between the headers and the end-of-image marker
-        np.copyto(previous, rgb)
+        self._keep(rgb)
         parts = [self._header, self._segments[0]]
         for k, segment in enumerate(self._segments[1:]):
             parts += (bytes((0xFF, _RST0 + k % 8)), segment)
@@ -208,12 +211,22 @@ class StripJpegEncoder:
         """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next picture on."""
         jpeg = simplejpeg.encode_jpeg(rgb, self.quality, colorspace="RGB", colorsubsampling="420")
         if self._previous is None or self._previous.shape != rgb.shape:
-            self._previous = np.empty_like(rgb)
+            self._previous = None
             self._strip_headers.clear()
             self._header = b""
-        np.copyto(self._previous, rgb)
+        self._keep(rgb)
         self._segments = [None] * -(-rgb.shape[0] // _MCU_ROWS)
         return pybase64.b64encode_as_string(jpeg)
+
+    def _keep(self, rgb: np.ndarray) -> None:
+        """Keep the picture just encoded: itself when read-only and its own data (nobody can change it
+        unseen; InsetRenderer hands its insets over so), else a copy."""
+        if not rgb.flags.writeable and rgb.flags.owndata:
+            self._previous = rgb
+        elif self._previous is None or not self._previous.flags.writeable:
+            self._previous = rgb.copy()
+        else:
+            np.copyto(self._previous, rgb)
 
     def _strip_header(self, rows: int, strip: bytes) -> bytes | None:
         """The headers of a ``rows``-high strip's JPEG (None if it is not laid out as expected); the
@@ -270,7 +283,8 @@ class InsetRenderer:
                  prerender_metrics: bool = False):
         self.truth = None if ground_truth is None else truth_mask(ground_truth)
         self._truth_cells = 0 if self.truth is None else int(np.count_nonzero(self.truth))
-        self._layer = None if self.truth is None else _truth_layer(self.truth, truth_weight)
+        # the ground truth's green layer, north up as the inset
+        self._layer_north = None if self.truth is None else cv2.flip(_truth_layer(self.truth, truth_weight), 0)
         self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
         self._lines: dict[tuple[str, int], np.ndarray] = {}  # (text, inset width) -> _line_raster
         self._metric_lines: dict[tuple[str, int], np.ndarray] = {}
@@ -301,8 +315,9 @@ class InsetRenderer:
                located_mask: Sequence[bool] = ()) -> np.ndarray:
         """The world map north-up (uint8 RGB, (size, size, 3)), the ground truth blended in green,
         located samples as white squares, and Time / Mapped / Fidelity / Rocks written on it."""
-        plot = worldmap_image if self._layer is None else cv2.add(worldmap_image, self._layer)
-        plot = np.ascontiguousarray(plot[::-1])
+        plot = cv2.flip(worldmap_image, 0)  # north up: a new array, drawn on below
+        if self._layer_north is not None:
+            cv2.add(plot, self._layer_north, dst=plot)
         size = plot.shape[0]
         for (x, y), found in zip(samples, located_mask):
             if found:
@@ -349,6 +364,7 @@ class InsetRenderer:
         metrics = self.metrics(worldmap_image, navigable)
         inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=metrics,
                              located=located, collected=collected, samples=samples, located_mask=located_mask)
+        inset1.flags.writeable = False  # ours alone: the encoder keeps it to compare the next one with
         return self._map_encoder.encode(inset1), encode_jpeg_b64(inset_image2(vision_image))
 
 

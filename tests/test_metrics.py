@@ -99,6 +99,7 @@ def test_strip_encoder_gives_encode_jpeg_b64s_pictures_on_a_drive(dataset_dir, g
         world.add(perceiver.perceive(image, Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)))
         map_image, navigable = world.image_with_navigable()
         inset = renderer.inset1(map_image, mission_time=0.04 * i, metrics=renderer.metrics(map_image, navigable))
+        inset.flags.writeable = False  # as InsetRenderer.render hands it over: kept, not copied
         got, want = encoder.encode(inset), encode_jpeg_b64(inset)
         assert same_picture(got, want), i
         spliced += b"\xff\xdd" in base64.b64decode(got)[:700]  # a restart interval in the headers
@@ -126,6 +127,9 @@ def test_strip_encoder_follows_any_change_and_size():
         assert same_picture(got, encode_jpeg_b64(rgb)), i
         if i == 4:
             assert got == encode_jpeg_b64(rgb)  # all strips changed: the plain JPEG
+    encoder.encode(picture)  # its strips kept
+    picture[40:42] = 17  # changed in place after encoding: a writable picture was copied, not kept
+    assert same_picture(encoder.encode(picture), encode_jpeg_b64(picture))
 
 
 def test_inset1_is_north_up_with_truth_and_text():
