@@ -172,56 +172,69 @@ class StripJpegEncoder:
     def __init__(self, quality: int = 75, *, whole_share: float = 0.6):
         self.quality = quality
         self.whole_share = whole_share  # more than this share of the strips changed: encode the picture whole
-        self._previous: np.ndarray | None = None  # the last picture encoded
+        self._previous: np.ndarray | None = None  # the last picture encoded (None: not kept)
+        self._shape: tuple[int, ...] | None = None  # its shape
         self._segments: list[bytes | None] = []  # per strip of it: its entropy-coded data; None: not kept
         self._strip_headers: dict[int, bytes] = {}  # strip height -> the headers simplejpeg writes for it
         self._header = b""  # the whole picture's: a strip's headers with its height and a restart interval
         self._tables = b""  # the strips' headers less their height
 
-    def encode(self, rgb: np.ndarray) -> str:
-        """Base64 JPEG of ``rgb`` (uint8 (height, width, 3)), the picture ``encode_jpeg_b64(rgb, quality)`` gives."""
+    def encode(self, rgb: np.ndarray, changed: list[bool] | None = None) -> str:
+        """Base64 JPEG of ``rgb`` (uint8 (height, width, 3)), the picture ``encode_jpeg_b64(rgb, quality)`` gives.
+
+        ``changed``, per strip: whether it changed since the picture this encoder encoded last (the caller
+        knows, as InsetRenderer does, and is trusted); None: found by comparing with that picture.
+        """
         rgb = np.ascontiguousarray(rgb)
-        previous = self._previous
-        if previous is None or previous.shape != rgb.shape or rgb.dtype != np.uint8:
-            return self._encode_whole(rgb)
-        # A strip is 16 rows of 3 bytes a pixel: a whole number of 8-byte words (and so is any uint8 picture
-        # whose size is), compared as such.
-        word = np.uint64 if rgb.nbytes % 8 == 0 else np.uint8
-        starts = np.arange(0, rgb.shape[0], _MCU_ROWS) * (rgb[0].nbytes // np.dtype(word).itemsize)
-        changed = np.logical_or.reduceat(np.not_equal(rgb.reshape(-1).view(word), previous.reshape(-1).view(word)),
-                                         starts).tolist()
+        trusted = changed is not None
+        if not trusted:
+            previous = self._previous
+            if previous is None or previous.shape != rgb.shape or rgb.dtype != np.uint8:
+                return self._encode_whole(rgb)
+            # A strip is 16 rows of 3 bytes a pixel: a whole number of 8-byte words (and so is any uint8
+            # picture whose size is), compared as such.
+            word = np.uint64 if rgb.nbytes % 8 == 0 else np.uint8
+            starts = np.arange(0, rgb.shape[0], _MCU_ROWS) * (rgb[0].nbytes // np.dtype(word).itemsize)
+            changed = np.logical_or.reduceat(np.not_equal(rgb.reshape(-1).view(word),
+                                                          previous.reshape(-1).view(word)), starts).tolist()
+        elif self._shape != rgb.shape or rgb.dtype != np.uint8:
+            return self._encode_whole(rgb, keep=False)
         if sum(changed) > self.whole_share * len(changed):
-            return self._encode_whole(rgb)
+            return self._encode_whole(rgb, keep=not trusted)
         todo = [k for k, (new, kept) in enumerate(zip(changed, self._segments)) if new or kept is None]
         for k in todo:
             rows = rgb[k * _MCU_ROWS:(k + 1) * _MCU_ROWS]
             strip = simplejpeg.encode_jpeg(rows, self.quality, colorspace="RGB", colorsubsampling="420")
             header = self._strip_header(len(rows), strip)
             if header is None or not strip.startswith(header):  # not the layout the splice relies on
-                return self._encode_whole(rgb)
+                return self._encode_whole(rgb, keep=not trusted)
             self._segments[k] = strip[len(header):-2]  # between the headers and the end-of-image marker
-        self._keep(rgb)
+        self._keep(None if trusted else rgb)
         parts = [self._header, self._segments[0]]
         for k, segment in enumerate(self._segments[1:]):
             parts += (bytes((0xFF, _RST0 + k % 8)), segment)
         parts.append(b"\xff\xd9")
         return pybase64.b64encode_as_string(b"".join(parts))
 
-    def _encode_whole(self, rgb: np.ndarray) -> str:
-        """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next picture on."""
+    def _encode_whole(self, rgb: np.ndarray, keep: bool = True) -> str:
+        """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next
+        picture on. ``keep``: keep it to compare the next one with (else the next is encoded whole)."""
         jpeg = simplejpeg.encode_jpeg(rgb, self.quality, colorspace="RGB", colorsubsampling="420")
-        if self._previous is None or self._previous.shape != rgb.shape:
+        if self._shape != rgb.shape:
             self._previous = None
             self._strip_headers.clear()
             self._header = b""
-        self._keep(rgb)
+            self._shape = rgb.shape
+        self._keep(rgb if keep else None)
         self._segments = [None] * -(-rgb.shape[0] // _MCU_ROWS)
         return pybase64.b64encode_as_string(jpeg)
 
-    def _keep(self, rgb: np.ndarray) -> None:
-        """Keep the picture just encoded: itself when read-only and its own data (nobody can change it
-        unseen; InsetRenderer hands its insets over so), else a copy."""
-        if not rgb.flags.writeable and rgb.flags.owndata:
+    def _keep(self, rgb: np.ndarray | None) -> None:
+        """Keep the picture just encoded to compare the next one with: itself when read-only and its own
+        data (nobody can change it unseen), else a copy; None: forget it (the next is encoded whole)."""
+        if rgb is None:
+            self._previous = None
+        elif not rgb.flags.writeable and rgb.flags.owndata:
             self._previous = rgb
         elif self._previous is None or not self._previous.flags.writeable:
             self._previous = rgb.copy()
@@ -240,7 +253,7 @@ class StripJpegEncoder:
             header = strip[:end]
             tables = header[:sof + 5] + header[sof + 7:]  # all but the height: the same for every strip
             if not self._header:
-                height, width = self._previous.shape[:2]
+                height, width = self._shape[:2]
                 restart = _DRI + (4).to_bytes(2, "big") + (-(-width // _MCU_ROWS)).to_bytes(2, "big")
                 self._header = header[:sof + 5] + height.to_bytes(2, "big") + header[sof + 7:sos] + restart + \
                     header[sos:]
@@ -288,8 +301,11 @@ class InsetRenderer:
         self._truth_u8 = None if self.truth is None else self.truth.astype(np.uint8) * np.uint8(255)
         self._lines: dict[tuple[str, int], np.ndarray] = {}  # (text, inset width) -> _line_raster
         self._metric_lines: dict[tuple[str, int], np.ndarray] = {}
+        self._line_rows: dict[tuple[str, int], tuple[int, int]] = {}  # (text, inset width) -> _drawn_rows
         self._located: tuple[tuple, int, np.ndarray] | None = None  # ((detections, samples), count, mask)
         self._map_encoder = StripJpegEncoder()  # the map inset changes in a few strips a frame; the vision one all over
+        # render's last map inset: (the map it was drawn from, its text lines, its squares, the picture)
+        self._drawn: tuple[np.ndarray, list[str], list[tuple[int, int]], np.ndarray] | None = None
         if prerender_metrics and self.truth is not None:
             width = self.truth.shape[1]
             for label, tenths in itertools.product(("Mapped", "Fidelity"), range(1001)):
@@ -315,23 +331,68 @@ class InsetRenderer:
                located_mask: Sequence[bool] = ()) -> np.ndarray:
         """The world map north-up (uint8 RGB, (size, size, 3)), the ground truth blended in green,
         located samples as white squares, and Time / Mapped / Fidelity / Rocks written on it."""
-        plot = cv2.flip(worldmap_image, 0)  # north up: a new array, drawn on below
-        if self._layer_north is not None:
-            cv2.add(plot, self._layer_north, dst=plot)
-        size = plot.shape[0]
-        for (x, y), found in zip(samples, located_mask):
-            if found:
-                col, row = int(x), size - 1 - int(y)
-                plot[max(row - 2, 0):row + 2, max(col - 2, 0):col + 2] = 255
-        lines = [f"Time: {mission_time:.1f} s"]
-        if metrics is not None:
-            lines += [_metric_line("Mapped", metrics.mapped_pct), _metric_line("Fidelity", metrics.fidelity_pct)]
-        lines += ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
-        for i, text in enumerate(lines):
-            mask = self._line_mask(text, plot.shape[1])
-            strip = plot[_LINE_HEIGHT * i:_LINE_HEIGHT * (i + 1), :mask.shape[1]]
-            np.bitwise_or(strip, mask[:len(strip)], out=strip)
+        plot = np.empty(worldmap_image.shape, np.uint8)
+        self._draw_rows(plot, worldmap_image, 0, len(plot), _text_lines(mission_time, metrics, located, collected),
+                        _squares(samples, located_mask))
         return plot
+
+    def _draw_rows(self, plot: np.ndarray, worldmap_image: np.ndarray, top: int, bottom: int, lines: list[str],
+                   squares: list[tuple[int, int]]) -> None:
+        """Draw rows top..bottom of the inset into ``plot``: the map's rows north up with the truth layer,
+        then the parts of the located samples' squares (their cells, :func:`_squares`) and of the text lines there."""
+        size = len(plot)
+        rows = plot[top:bottom]
+        cv2.flip(worldmap_image[size - bottom:size - top], 0, dst=rows)
+        if self._layer_north is not None:
+            cv2.add(rows, self._layer_north[top:bottom], dst=rows)
+        for col, y in squares:
+            row = size - 1 - y  # north up
+            span = range(size)[max(row - 2, 0):row + 2]  # the rows of the whole picture's square
+            low, high = max(span.start, top), min(span.stop, bottom)
+            if low < high:
+                plot[low:high, max(col - 2, 0):col + 2] = 255
+        for i, text in enumerate(lines):
+            low, high = max(_LINE_HEIGHT * i, top), min(_LINE_HEIGHT * (i + 1), bottom)
+            if low < high:
+                mask = self._line_mask(text, plot.shape[1])
+                strip = plot[low:high, :mask.shape[1]]
+                np.bitwise_or(strip, mask[low - _LINE_HEIGHT * i:high - _LINE_HEIGHT * i], out=strip)
+
+    def _map_inset(self, worldmap_image: np.ndarray, lines: list[str], squares: list[tuple[int, int]]) -> str:
+        """The map inset as base64 JPEG, redrawn and re-encoded only in the strips where the map, a text
+        line or a square changed since the last one (the inset :meth:`inset1` draws, to the bit)."""
+        drawn = self._drawn
+        if (drawn is None or drawn[0].shape != worldmap_image.shape or worldmap_image.dtype != np.uint8
+                or drawn[2] != squares):
+            plot = np.empty(worldmap_image.shape, np.uint8)
+            self._draw_rows(plot, worldmap_image, 0, len(plot), lines, squares)
+            self._drawn = (worldmap_image.copy(), lines, squares, plot)
+            return self._map_encoder.encode(plot, changed=[True] * -(-len(plot) // _MCU_ROWS))
+        last_map, last_lines, _, plot = drawn
+        size = len(plot)
+        # Where the map changed, per strip of the inset: strip k shows the map's rows from size - 16·(k + 1)
+        # to size - 16·k (north up); compared in 8-byte words when its rows are made of them.
+        word = np.uint64 if worldmap_image[0].nbytes % 8 == 0 else np.uint8
+        row_words = worldmap_image[0].nbytes // np.dtype(word).itemsize
+        starts = np.maximum(size - _MCU_ROWS * np.arange(-(-size // _MCU_ROWS), 0, -1), 0) * row_words
+        changed = np.logical_or.reduceat(np.not_equal(worldmap_image.reshape(-1).view(word),
+                                                      last_map.reshape(-1).view(word)), starts)[::-1].tolist()
+        for i, (text, last) in enumerate(itertools.zip_longest(lines, last_lines)):
+            if text != last:  # the strips under either line's drawn rows
+                for line in (text, last):
+                    if line is not None:
+                        low, high = self._drawn_rows(line, plot.shape[1])
+                        for k in range((_LINE_HEIGHT * i + low) // _MCU_ROWS,
+                                       min(-(-(_LINE_HEIGHT * i + high) // _MCU_ROWS), len(changed))):
+                            changed[k] = True
+        for strip_changed, run in itertools.groupby(range(len(changed)), changed.__getitem__):
+            if strip_changed:  # a run of changed strips, drawn at once
+                first = next(run)
+                top, bottom = first * _MCU_ROWS, min((first + 1 + sum(1 for _ in run)) * _MCU_ROWS, size)
+                self._draw_rows(plot, worldmap_image, top, bottom, lines, squares)
+                np.copyto(last_map[size - bottom:size - top], worldmap_image[size - bottom:size - top])
+        self._drawn = (last_map, lines, squares, plot)
+        return self._map_encoder.encode(plot, changed=changed)
 
     def _located_samples(self, detections: tuple, samples: tuple) -> tuple[int, np.ndarray]:
         """(count, :func:`located_samples`), kept while the detections and samples stay the same
@@ -340,6 +401,17 @@ class InsetRenderer:
             mask = located_samples(detections, samples)
             self._located = ((detections, samples), int(np.count_nonzero(mask)), mask)
         return self._located[1], self._located[2]
+
+    def _drawn_rows(self, text: str, width: int) -> tuple[int, int]:
+        """The rows low..high of a text line's raster that it draws on (kept per line)."""
+        key = (text, width)
+        rows = self._line_rows.get(key)
+        if rows is None:
+            if len(self._line_rows) >= 4 * self._MAX_CACHED_LINES:
+                self._line_rows.clear()
+            drawn = np.flatnonzero(self._line_mask(text, width).any(axis=(1, 2)))
+            rows = self._line_rows[key] = (int(drawn[0]), int(drawn[-1]) + 1) if drawn.size else (0, 0)
+        return rows
 
     def _line_mask(self, text: str, width: int) -> np.ndarray:
         key = (text, width)
@@ -361,11 +433,22 @@ class InsetRenderer:
         fidelity and mapped are shown only with a ground truth; ``navigable`` as for :meth:`metrics`.
         """
         located, located_mask = self._located_samples(tuple(detections), tuple(samples))
-        metrics = self.metrics(worldmap_image, navigable)
-        inset1 = self.inset1(worldmap_image, mission_time=mission_time, metrics=metrics,
-                             located=located, collected=collected, samples=samples, located_mask=located_mask)
-        inset1.flags.writeable = False  # ours alone: the encoder keeps it to compare the next one with
-        return self._map_encoder.encode(inset1), encode_jpeg_b64(inset_image2(vision_image))
+        lines = _text_lines(mission_time, self.metrics(worldmap_image, navigable), located, collected)
+        return (self._map_inset(worldmap_image, lines, _squares(samples, located_mask)),
+                encode_jpeg_b64(inset_image2(vision_image)))
+
+
+def _text_lines(mission_time: float, metrics: MapMetrics | None, located: int, collected: int) -> list[str]:
+    """The map inset's text, a line each: Time, Mapped and Fidelity (with metrics), Rocks."""
+    lines = [f"Time: {mission_time:.1f} s"]
+    if metrics is not None:
+        lines += [_metric_line("Mapped", metrics.mapped_pct), _metric_line("Fidelity", metrics.fidelity_pct)]
+    return lines + ["Rocks", f"  Located: {located}", f"  Collected: {collected}"]
+
+
+def _squares(samples: Sequence[tuple[float, float]], located_mask: Sequence[bool]) -> list[tuple[int, int]]:
+    """The located samples' cells (column, world row): where the map inset draws their squares."""
+    return [(int(x), int(y)) for (x, y), found in zip(samples, located_mask) if found]
 
 
 def _metric_line(label: str, percent: float) -> str:
