@@ -8,7 +8,7 @@ and prints per run one digest each of:
 * ``insets``: the pixels the two insets decode to (what the user sees), not their bytes;
 * ``inset bytes``: the insets' base64 text itself;
 * ``perception``: each frame's vision image, mapped cells and rock sightings;
-* ``map``: after every frame, the map image and the whole evidence store (reported and drive).
+* ``map``: after every frame, the map image and the whole evidence store (reported, drive and quarter-cells).
 
 Run it on two trees and diff the output, e.g.::
 
@@ -62,6 +62,8 @@ def fingerprint(directory: Path, truth: np.ndarray) -> tuple[int, dict[str, str]
         hashes["map"].update(world.image().tobytes())
         hashes["map"].update(np.ascontiguousarray(world.votes).tobytes())
         hashes["map"].update(np.ascontiguousarray(world.drive_evidence).tobytes())
+        if world.part_evidence is not None:  # mapping.wall_part_share's quarter-cells
+            hashes["map"].update(np.ascontiguousarray(world.part_evidence).tobytes())
     return len(frames), {name: h.hexdigest() for name, h in hashes.items()}
 
 
