@@ -172,74 +172,46 @@ class StripJpegEncoder:
     def __init__(self, quality: int = 75, *, whole_share: float = 0.6):
         self.quality = quality
         self.whole_share = whole_share  # more than this share of the strips changed: encode the picture whole
-        self._previous: np.ndarray | None = None  # the last picture encoded (None: not kept)
-        self._shape: tuple[int, ...] | None = None  # its shape
+        self._shape: tuple[int, ...] | None = None  # the last picture's shape
         self._segments: list[bytes | None] = []  # per strip of it: its entropy-coded data; None: not kept
         self._strip_headers: dict[int, bytes] = {}  # strip height -> the headers simplejpeg writes for it
         self._header = b""  # the whole picture's: a strip's headers with its height and a restart interval
         self._tables = b""  # the strips' headers less their height
 
-    def encode(self, rgb: np.ndarray, changed: list[bool] | None = None) -> str:
+    def encode(self, rgb: np.ndarray, changed: list[bool]) -> str:
         """Base64 JPEG of ``rgb`` (uint8 (height, width, 3)), the picture ``encode_jpeg_b64(rgb, quality)`` gives.
 
         ``changed``, per strip: whether it changed since the picture this encoder encoded last (the caller
-        knows, as InsetRenderer does, and is trusted); None: found by comparing with that picture.
+        knows, as InsetRenderer does, and is trusted). A picture of another shape is encoded whole.
         """
         rgb = np.ascontiguousarray(rgb)
-        trusted = changed is not None
-        if not trusted:
-            previous = self._previous
-            if previous is None or previous.shape != rgb.shape or rgb.dtype != np.uint8:
-                return self._encode_whole(rgb)
-            # A strip is 16 rows of 3 bytes a pixel: a whole number of 8-byte words (and so is any uint8
-            # picture whose size is), compared as such.
-            word = np.uint64 if rgb.nbytes % 8 == 0 else np.uint8
-            starts = np.arange(0, rgb.shape[0], _MCU_ROWS) * (rgb[0].nbytes // np.dtype(word).itemsize)
-            changed = np.logical_or.reduceat(np.not_equal(rgb.reshape(-1).view(word),
-                                                          previous.reshape(-1).view(word)), starts).tolist()
-        elif self._shape != rgb.shape or rgb.dtype != np.uint8:
-            return self._encode_whole(rgb, keep=False)
-        if sum(changed) > self.whole_share * len(changed):
-            return self._encode_whole(rgb, keep=not trusted)
-        todo = [k for k, (new, kept) in enumerate(zip(changed, self._segments)) if new or kept is None]
-        for k in todo:
+        if self._shape != rgb.shape or rgb.dtype != np.uint8 or sum(changed) > self.whole_share * len(changed):
+            return self._encode_whole(rgb)
+        for k, (new, kept) in enumerate(zip(changed, self._segments)):
+            if not (new or kept is None):
+                continue
             rows = rgb[k * _MCU_ROWS:(k + 1) * _MCU_ROWS]
             strip = simplejpeg.encode_jpeg(rows, self.quality, colorspace="RGB", colorsubsampling="420")
             header = self._strip_header(len(rows), strip)
             if header is None or not strip.startswith(header):  # not the layout the splice relies on
-                return self._encode_whole(rgb, keep=not trusted)
+                return self._encode_whole(rgb)
             self._segments[k] = strip[len(header):-2]  # between the headers and the end-of-image marker
-        self._keep(None if trusted else rgb)
         parts = [self._header, self._segments[0]]
         for k, segment in enumerate(self._segments[1:]):
             parts += (bytes((0xFF, _RST0 + k % 8)), segment)
         parts.append(b"\xff\xd9")
         return pybase64.b64encode_as_string(b"".join(parts))
 
-    def _encode_whole(self, rgb: np.ndarray, keep: bool = True) -> str:
+    def _encode_whole(self, rgb: np.ndarray) -> str:
         """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next
-        picture on. ``keep``: keep it to compare the next one with (else the next is encoded whole)."""
+        picture on."""
         jpeg = simplejpeg.encode_jpeg(rgb, self.quality, colorspace="RGB", colorsubsampling="420")
         if self._shape != rgb.shape:
-            self._previous = None
             self._strip_headers.clear()
             self._header = b""
             self._shape = rgb.shape
-        self._keep(rgb if keep else None)
         self._segments = [None] * -(-rgb.shape[0] // _MCU_ROWS)
         return pybase64.b64encode_as_string(jpeg)
-
-    def _keep(self, rgb: np.ndarray | None) -> None:
-        """Keep the picture just encoded to compare the next one with: itself when read-only and its own
-        data (nobody can change it unseen), else a copy; None: forget it (the next is encoded whole)."""
-        if rgb is None:
-            self._previous = None
-        elif not rgb.flags.writeable and rgb.flags.owndata:
-            self._previous = rgb
-        elif self._previous is None or not self._previous.flags.writeable:
-            self._previous = rgb.copy()
-        else:
-            np.copyto(self._previous, rgb)
 
     def _strip_header(self, rows: int, strip: bytes) -> bytes | None:
         """The headers of a ``rows``-high strip's JPEG (None if it is not laid out as expected); the

@@ -86,6 +86,14 @@ def same_picture(got: str, want: str) -> bool:
     return all(np.array_equal(a, b) for a, b in zip(decoders(got), decoders(want)))
 
 
+def strip_changes(previous: np.ndarray | None, rgb: np.ndarray) -> list[bool]:
+    """Per 16-row strip of ``rgb``: whether it differs from ``previous`` (all, for no or another picture)."""
+    strips = range(0, len(rgb), 16)
+    if previous is None or previous.shape != rgb.shape:
+        return [True for _ in strips]
+    return [not np.array_equal(previous[top:top + 16], rgb[top:top + 16]) for top in strips]
+
+
 def test_strip_encoder_gives_encode_jpeg_b64s_pictures_on_a_drive(dataset_dir, ground_truth_path):
     """Map insets of 60 real frames of the Udacity dataset, mapped and drawn as the controller does:
     each decodes, in three decoders, to the very pixels of encode_jpeg_b64's JPEG, and most are
@@ -93,14 +101,14 @@ def test_strip_encoder_gives_encode_jpeg_b64s_pictures_on_a_drive(dataset_dir, g
     config = Config()
     perceiver, world = Perceiver(config.perception, config.mapping), WorldMap(200, config.mapping)
     renderer = InsetRenderer(load_ground_truth(ground_truth_path), prerender_metrics=True)
-    encoder, spliced = StripJpegEncoder(), 0
+    encoder, spliced, previous = StripJpegEncoder(), 0, None
     for i, frame in enumerate(read_recording(dataset_dir).frames[100:160]):
         image = cv2.cvtColor(cv2.imread(str(frame.image_path)), cv2.COLOR_BGR2RGB)
         world.add(perceiver.perceive(image, Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)))
         map_image, navigable = world.image_with_navigable()
         inset = renderer.inset1(map_image, mission_time=0.04 * i, metrics=renderer.metrics(map_image, navigable))
-        inset.flags.writeable = False  # as InsetRenderer.render hands it over: kept, not copied
-        got, want = encoder.encode(inset), encode_jpeg_b64(inset)
+        got, want = encoder.encode(inset, strip_changes(previous, inset)), encode_jpeg_b64(inset)
+        previous = inset
         assert same_picture(got, want), i
         spliced += b"\xff\xdd" in base64.b64decode(got)[:700]  # a restart interval in the headers
     assert spliced >= 50
@@ -132,7 +140,8 @@ def test_render_redraws_the_map_inset_where_it_changed_as_inset1_draws_it(datase
 
 def test_strip_encoder_follows_any_change_and_size():
     """Pictures whose height and width are not multiples of 16, changed in one strip, in most strips,
-    in none, and resized: always encode_jpeg_b64's pixels; a picture mostly changed is encoded whole."""
+    in none, and resized (the caller naming the changed strips): always encode_jpeg_b64's pixels; a
+    picture mostly changed is encoded whole."""
     rng = np.random.default_rng(7)
     encoder = StripJpegEncoder()
     picture = rng.integers(0, 256, (75, 53, 3), np.uint8)
@@ -146,14 +155,17 @@ def test_strip_encoder_follows_any_change_and_size():
     picture[0, 0] = 1  # the first strip, right after a whole encoding
     sequence.append(picture.copy())
     sequence += [np.zeros((16, 40, 3), np.uint8), np.full((16, 40, 3), 9, np.uint8), picture]  # new sizes
+    previous = None
     for i, rgb in enumerate(sequence):
-        got = encoder.encode(rgb)
+        got = encoder.encode(rgb, strip_changes(previous, rgb))
+        previous = rgb
         assert same_picture(got, encode_jpeg_b64(rgb)), i
         if i == 4:
             assert got == encode_jpeg_b64(rgb)  # all strips changed: the plain JPEG
-    encoder.encode(picture)  # its strips kept
-    picture[40:42] = 17  # changed in place after encoding: a writable picture was copied, not kept
-    assert same_picture(encoder.encode(picture), encode_jpeg_b64(picture))
+    encoder.encode(picture, strip_changes(previous, picture))  # its strips kept
+    before = picture.copy()
+    picture[40:42] = 17  # changed in place after encoding: the strip the caller names is re-encoded
+    assert same_picture(encoder.encode(picture, strip_changes(before, picture)), encode_jpeg_b64(picture))
 
 
 def test_inset1_is_north_up_with_truth_and_text():
