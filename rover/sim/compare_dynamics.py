@@ -233,26 +233,25 @@ def window_class(log: Log, start: int, end: int, turning: bool) -> str:
     return "at_rest"
 
 
-def data_dirs() -> tuple[Path, Path, Path]:
-    """($ROVER_RECORDINGS, $ROVER_UDACITY_DATA, $ROVER_UNITY_DATA): by default ../shared/udacity and its
-    siblings recordings and unity, as the tests and benchmarks find them."""
+def recordings_dirs() -> tuple[Path, Path]:
+    """($ROVER_RECORDINGS, $ROVER_UDACITY_DATA): by default ../shared/udacity and its sibling recordings,
+    as the tests and benchmarks find them."""
     udacity = Path(os.environ.get("ROVER_UDACITY_DATA", Path(__file__).resolve().parents[3] / "shared" / "udacity"))
-    return (Path(os.environ.get("ROVER_RECORDINGS", udacity.parent / "recordings")), udacity,
-            Path(os.environ.get("ROVER_UNITY_DATA", udacity.parent / "unity")))
+    return Path(os.environ.get("ROVER_RECORDINGS", udacity.parent / "recordings")), udacity
 
 
 @functools.lru_cache(maxsize=1)
 def recorded_world() -> World:
     """The Unity world every recording was driven in: its terrain heights (the wall feet's slopes), walls and
-    boulders, as the simulator builds it from $ROVER_UDACITY_DATA's map_bw.png and $ROVER_UNITY_DATA."""
-    _, udacity, unity = data_dirs()
-    files = (udacity / "calibration_images" / "map_bw.png", unity / "terrain_height_zx_513.npy",
-             unity / "sample_spawn_points_xz.csv")
-    missing = [str(path) for path in files if not path.is_file()]
+    boulders, as the simulator builds it from the files ``rover bench`` finds by default."""
+    from rover.sim.bench import data_defaults
+
+    files = data_defaults()
+    missing = [str(path) for path in files.values() if not path.is_file()]
     if missing:
         raise FileNotFoundError(f"Unity world files not found: {', '.join(missing)} "
                                 "(set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)")
-    return unity_world(*files)
+    return unity_world(files["map_path"], files["heights_path"], files["spawns_path"])
 
 
 def pitch_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
@@ -491,7 +490,7 @@ def our_laws(params: SimParams) -> dict:
 
 def default_recordings() -> list[Path]:
     """Every folder in $ROVER_RECORDINGS (default ../shared/recordings) and the Udacity test_dataset."""
-    recordings, udacity, _ = data_dirs()
+    recordings, udacity = recordings_dirs()
     found = sorted(path for path in recordings.iterdir() if path.is_dir()) if recordings.is_dir() else []
     return found + [udacity / "test_dataset"]
 
