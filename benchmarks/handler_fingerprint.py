@@ -33,6 +33,7 @@ import simplejpeg
 from rover.config import load_config
 from rover.controller import Controller
 from rover.recording import read_recording
+from rover.supporting_functions import load_ground_truth
 
 from handler import REPO, payload  # benchmarks/handler.py: the same payloads
 
@@ -74,7 +75,7 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "udacity")
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    truth = cv2.imread(str(args.data / "calibration_images" / "map_bw.png"), cv2.IMREAD_GRAYSCALE)
+    truth = load_ground_truth(args.data / "calibration_images" / "map_bw.png")
     recordings = args.recordings
     if not recordings:
         root = Path(os.environ.get("ROVER_RECORDINGS", REPO.parent / "shared" / "recordings"))
