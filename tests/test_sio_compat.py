@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import struct
 import warnings
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 from rover.sim.legacy_client import client_frame as frame
 from rover.sio_compat import OrjsonCodec, read_messages, use_fast_websocket_reads
 
+os.environ.setdefault("EVENTLET_NO_GREENDNS", "yes")  # as rover.drive_rover imports eventlet
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message=r"\s*Eventlet is deprecated", category=Warning)
     from eventlet.websocket import RFC6455WebSocket
