@@ -7,7 +7,8 @@ plus the Udacity test_dataset ($ROVER_UDACITY_DATA/test_dataset). Per recording:
 
 - camera (rover/sim/compare_camera.py): our camera rendered on the Unity world at each logged
   pose of an even subsample of --frames frames (all when there are fewer), both frames
-  thresholded with the shipped thresholds, rock pixels left out: navigable IoU (median, p10),
+  classified with the shipped config's floor mask (the controller's Perceiver.terrain_mask,
+  shaded-floor rule included), rock pixels left out: navigable IoU (median, p10),
   pixel agreement, the navigable share of open floor (> 1.5 m from a wall) real and rendered,
   and the image shift that agrees best;
 - dynamics (rover/sim/compare_dynamics.py): the logged commands run through our dynamics
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         if dynamics is not None:
             entry["dynamics"] = dynamics
         results[path.name] = entry
-    print("camera: our render at each logged pose vs the recorded frame (shipped thresholds, rocks left out)\n")
+    print("camera: our render at each logged pose vs the recorded frame (the shipped floor mask, rocks left out)\n")
     print("| recording | frames | compared | nav IoU median | nav IoU p10 | agreement % | open floor nav % real | "
           "open floor nav % sim | best shift dx, dy px | frames < 2 m from a wall % | nav IoU median, the others |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rover.config import PerceptionConfig
+from rover.perception import Perceiver, color_thresh
 from rover.protocol import decode_jpeg
 from rover.recording import read_recording
 from rover.sim.camera import camera_pose
@@ -60,6 +61,25 @@ def test_a_real_frame_against_itself_and_shifted(dataset_dir, comparison):
     score, real_nav, sim_nav, keep = score_pair(FramePair(real=real, sim=moved, open_floor=open_floor), PERCEPTION)
     assert score.nav_iou < 1.0
     assert best_shift(shift_iou_sums(real_nav, sim_nav, keep)) == [-2, -1]
+
+
+def test_navigable_is_the_controllers_floor_mask_shaded_floor_included(dataset_dir, comparison):
+    """Issue 10 thresholds both frames with the shipped thresholds: the controller's floor mask, whose
+    shaded-floor rule (shade_low within shade_reach px of bright floor) the plain 160 threshold misses."""
+    perceiver = Perceiver(PERCEPTION)
+    frames = read_recording(dataset_dir).frames
+    shaded_pixels = 0
+    for frame in frames[::40]:
+        real = decode_jpeg(frame.image_path.read_bytes())
+        pose = camera_pose(logged_body(frame, comparison.world, comparison.params), comparison.params)
+        pair = FramePair(real=real, sim=comparison.pair(frame).sim, open_floor=comparison.open_floor.mask(pose))
+        _, real_nav, sim_nav, _ = score_pair(pair, PERCEPTION)
+        assert np.array_equal(real_nav, perceiver.terrain_mask(pair.real) > 0)
+        assert np.array_equal(sim_nav, perceiver.terrain_mask(pair.sim) > 0)
+        plain = color_thresh(real, PERCEPTION.terrain_low, PERCEPTION.terrain_high) > 0
+        assert not (plain & ~real_nav).any()
+        shaded_pixels += np.count_nonzero(real_nav & ~plain)
+    assert shaded_pixels > 500  # the real frames' shaded floor counts
 
 
 def test_rock_pixels_are_left_out(dataset_dir, comparison):

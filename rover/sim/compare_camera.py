@@ -1,8 +1,9 @@
 """How close the rendered camera is to Unity's: real recorded frames against frames rendered at their logged poses.
 
-Both frames are thresholded with the controller's shipped thresholds (rover/config.py), the
-way the controller would see them: the rendered frame goes through the simulator's JPEG
-(quality 75) and both are decoded by the controller's decoder. Pixels that either frame shows
+Both frames are classified with the controller's own floor mask under the shipped config
+(rover/config.py; Perceiver.terrain_mask: floor at terrain_low, and shaded floor at shade_low
+within shade_reach px of it), the way the controller sees them: the rendered frame goes through
+the simulator's JPEG (quality 75) and both are decoded by the controller's decoder. Pixels that either frame shows
 as a rock sample are left out (samples in a recording are not where the renderer would put
 them). Per frame that gives the navigable IoU and the pixel agreement; over the frames, the
 navigable share of *open floor* (ground more than 1.5 m from a wall, in plain view) in each,
@@ -13,6 +14,7 @@ The functions are pure over plain data; ``benchmarks/sim_vs_real.py`` is the com
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
@@ -22,7 +24,7 @@ import cv2
 import numpy as np
 
 from rover.config import PerceptionConfig
-from rover.perception import color_thresh, signed_angle
+from rover.perception import Perceiver, color_thresh, signed_angle
 from rover.protocol import decode_jpeg
 from rover.recording import RecordedFrame, read_recording
 from rover.sim.camera import _TO_OPENCV, CameraPose, Renderer, body_rotation, camera_pose
@@ -49,7 +51,7 @@ class FramePair:
 
 @dataclass(frozen=True)
 class FrameScore:
-    """The per-frame figures of one :class:`FramePair` (navigable = shipped terrain threshold)."""
+    """The per-frame figures of one :class:`FramePair` (navigable = the controller's floor mask)."""
 
     nav_iou: float  # |real nav & sim nav| / |real nav | sim nav| over the pixels left in
     agreement: float  # share of the pixels left in that both frames classify alike (navigable or not)
@@ -127,11 +129,19 @@ class OpenFloor:
         return result.reshape(self.shape)
 
 
+@functools.lru_cache(maxsize=4)
+def _perceiver(perception: PerceptionConfig) -> Perceiver:
+    return Perceiver(perception)
+
+
 def score_pair(pair: FramePair, perception: PerceptionConfig) -> tuple[FrameScore, np.ndarray, np.ndarray,
                                                                        np.ndarray]:
-    """The frame's figures, plus its real and rendered navigable masks and the pixels left in (all bool)."""
-    real_nav = color_thresh(pair.real, perception.terrain_low, perception.terrain_high).astype(bool)
-    sim_nav = color_thresh(pair.sim, perception.terrain_low, perception.terrain_high).astype(bool)
+    """The frame's figures, plus its real and rendered navigable masks and the pixels left in (all bool).
+
+    Navigable is what the controller's perception calls floor under ``perception``
+    (:meth:`rover.perception.Perceiver.terrain_mask`, its shaded-floor rule included)."""
+    floor_mask = _perceiver(perception).terrain_mask
+    real_nav, sim_nav = floor_mask(pair.real) > 0, floor_mask(pair.sim) > 0
     rock = (color_thresh(pair.real, perception.rock_low, perception.rock_high)
             | color_thresh(pair.sim, perception.rock_low, perception.rock_high))
     if ROCK_MARGIN and rock.any():
