@@ -104,7 +104,7 @@ def test_calibrated_renderer_against_the_real_frames(scored):
     """The levels the calibrated renderer reaches (README, "How close the simulator is to Unity").
 
     Issue 10's targets (median IoU >= 0.97, p10 >= 0.80 on every recording) are met on hmirzaei at the
-    benchmark's 300 frames, the median also on mnbf9rca and test_dataset; the rest stay below for reasons
+    benchmark's 300 frames, the median also on mnbf9rca, rimoune and test_dataset; the rest stay below for reasons
     measured in the README (shadowed floor at the threshold, pose error near walls, a pickup in a dark
     dead end). Pooled over every recording, the open floor reads within
     2 points of the real frames' navigable share (the old renderer's wall-foot shadow and dark

@@ -55,7 +55,10 @@ class CameraModel:
     # Colours darken with depth d as 1 - k (1 - exp(-d / L)): on open floor (> 2 m from walls, the real
     # recordings and the Udacity test_dataset together) real red runs 239 / 232 / 231 / 229 / 227 / 226 / 218
     # at 0-1 / 1-2 / 2-3 / 3-4 / 4-6 / 6-8 / 8-12 m ahead, the baked floor alone 239 / 235 / 236 / 235 / 235 /
-    # 233 / 226: 0-3.5 % more darkening, levelling off past 5 m (`python benchmarks/sim_vs_real.py`).
+    # 233 / 226: 0-3.5 % more darkening, levelling off past 5 m (`python benchmarks/sim_vs_real.py`). Not the
+    # scene's fog (RenderSettings: exponential squared, density 0.005 [A]: 0.6 % at 16 m), and not the terrain
+    # shader's view terms (built-in Standard, every splat's smoothness and metallic 0 [A]: its Disney diffuse would
+    # brighten grazing floor over +-90 deg of the sun's back, which the real frames do not show; README).
     depth_darkening: float = 0.035  # k
     depth_darkening_range: float = 2.5  # [m] L
 

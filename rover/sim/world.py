@@ -65,7 +65,11 @@ class WorldParams:
     # pooled navigable IoU over every recording together (30 frames each, mean per-frame IoU: 0.778 at the
     # session-6 start; with shadows and D 0 0.749, D 0.35 0.780, D 0.5 0.783, D 0.7 0.779; D 0.5 with the
     # noise below 0.806). Unity's ambient light has no occlusion (no AO, no GI: proto3.unity's
-    # LightmapSettings) [A], so nothing else darkens a sunlit wall foot.
+    # LightmapSettings; no light or reflection probes in the scene) [A], so nothing else darkens a sunlit wall foot;
+    # the splat map's sand weight follows the wall distance alone (an enclosure term explains < 1 % more of it).
+    # Re-measured with the shipped floor mask (shaded floor at 140 beside bright floor; 50 frames each): pooled mean
+    # IoU 0.808 at D 0.5, 0.806 at 0.6, 0.801 at 0.75, though D 0.75 (LOO 0.65-0.8) matches the real near-wall
+    # floor's median brightness best (README, "How close the simulator is to Unity"): D stays 0.5.
     floor_shadow_depth: float = 0.5  # D (0..1)
     floor_shadow_range: float = 0.8  # [m] R (1.0: 0.787, 1.2 with D 0.4: 0.776)
     # Texture: brightness noise at three feature sizes (60 m, 0.6 m, 0.25 m). The 60 m patches vary the albedo;
