@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rover.config import PerceptionConfig
+from rover.perception import Perceiver, color_thresh
 from rover.protocol import decode_jpeg
 from rover.recording import read_recording
 from rover.sim.camera import camera_pose
@@ -62,6 +63,25 @@ def test_a_real_frame_against_itself_and_shifted(dataset_dir, comparison):
     assert best_shift(shift_iou_sums(real_nav, sim_nav, keep)) == [-2, -1]
 
 
+def test_navigable_is_the_controllers_floor_mask_shaded_floor_included(dataset_dir, comparison):
+    """Issue 10 thresholds both frames with the shipped thresholds: the controller's floor mask, whose
+    shaded-floor rule (shade_low within shade_reach px of bright floor) the plain 160 threshold misses."""
+    perceiver = Perceiver(PERCEPTION)
+    frames = read_recording(dataset_dir).frames
+    shaded_pixels = 0
+    for frame in frames[::40]:
+        real = decode_jpeg(frame.image_path.read_bytes())
+        pose = camera_pose(logged_body(frame, comparison.world, comparison.params), comparison.params)
+        pair = FramePair(real=real, sim=comparison.pair(frame).sim, open_floor=comparison.open_floor.mask(pose))
+        _, real_nav, sim_nav, _ = score_pair(pair, PERCEPTION)
+        assert np.array_equal(real_nav, perceiver.terrain_mask(pair.real) > 0)
+        assert np.array_equal(sim_nav, perceiver.terrain_mask(pair.sim) > 0)
+        plain = color_thresh(real, PERCEPTION.terrain_low, PERCEPTION.terrain_high) > 0
+        assert not (plain & ~real_nav).any()
+        shaded_pixels += np.count_nonzero(real_nav & ~plain)
+    assert shaded_pixels > 500  # the real frames' shaded floor counts
+
+
 def test_rock_pixels_are_left_out(dataset_dir, comparison):
     """A frame of the Udacity dataset with the sample in view: painting the rock as floor changes nothing."""
     frames = read_recording(dataset_dir).frames
@@ -84,7 +104,7 @@ def test_calibrated_renderer_against_the_real_frames(scored):
     """The levels the calibrated renderer reaches (README, "How close the simulator is to Unity").
 
     Issue 10's targets (median IoU >= 0.97, p10 >= 0.80 on every recording) are met on hmirzaei at the
-    benchmark's 300 frames, the median also on mnbf9rca and test_dataset; the rest stay below for reasons
+    benchmark's 300 frames, the median also on mnbf9rca, rimoune and test_dataset; the rest stay below for reasons
     measured in the README (shadowed floor at the threshold, pose error near walls, a pickup in a dark
     dead end). Pooled over every recording, the open floor reads within
     2 points of the real frames' navigable share (the old renderer's wall-foot shadow and dark
