@@ -10,7 +10,8 @@ import pytest
 
 from rover.recording import read_recording
 from rover.sim.compare_dynamics import (CLASSES, dynamics_figures, fit_laws, frame_aligned, frame_time,
-                                        interval_samples, load_log, rollout, windows)
+                                        interval_samples, load_log, main, rollout, rollout_errors, window_errors,
+                                        window_lines, windows)
 from rover.sim.dynamics import SimParams, reported_speed
 from rover.sim.world import unity_world
 
@@ -105,3 +106,27 @@ def test_rollouts_feel_gravity_where_the_rover_runs_onto_a_wall_foot(recordings_
     with_gravity, without = errors(PARAMS), errors(replace(PARAMS, gravity=0.0))
     assert np.all(np.abs(with_gravity) <= 0.12)  # 0.05-0.11 m/s
     assert np.all(np.abs(with_gravity) < 0.7 * np.abs(without))  # 0.08-0.20 m/s without the pull
+
+
+def test_each_window_is_listed_by_csv_row_worst_first_with_the_errors_the_table_pools(recordings_dir, world):
+    log = frame_aligned(load_log(recordings_dir / "ancabilloni"))
+    errors, _ = window_errors(log, PARAMS, world)
+    pooled, _ = rollout_errors(log, PARAMS, world)
+    braking = [w for w in errors if w.kind == "braking"]
+    assert np.array_equal(pooled["braking"][0], [w.speed_err for w in braking])
+    assert all(log.row[w.start] == w.row and log.brake[w.start:w.end].max() > 0 for w in braking)
+    lines = window_lines(log, errors, "braking")
+    assert len(lines) == len(braking) == 50
+    listed = [float(line.split("error ")[1].split()[0]) for line in lines]
+    assert listed == sorted(listed, key=lambda e: -abs(e))
+    worst = max(braking, key=lambda w: abs(w.speed_err))
+    commands = "brake " + " ".join(f"{brake:.2f}" for brake in log.brake[worst.start:worst.end])
+    assert lines[0].startswith(f"ancabilloni row {worst.row}: ") and commands in lines[0]
+
+
+def test_the_command_line_lists_one_class_of_windows(recordings_dir, capsys):
+    assert main([str(recordings_dir / "Chesterfun"), "--windows", "turn_in_place"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 13 and all(line.startswith("Chesterfun row ") for line in lines)
+    with pytest.raises(SystemExit):
+        main([str(recordings_dir / "Chesterfun"), "--windows", "parking"])

@@ -142,8 +142,17 @@ def frame_aligned(log: Log) -> Log:
     Unity's frame (RoverController, IRobotController): the physics steps use the command the previous
     frame stored; then Update logs the pose they produced, that stored command, and the speed the
     previous Update computed, and only then updates the speed. So row m + 1 holds the speed at row m's
-    pose and the command that moved the rover from pose m to pose m + 1 (exactly so when every frame
-    is logged; with unlogged frames between, their commands are unseen).
+    pose and the command that moved the rover from pose m to pose m + 1 exactly so when every frame
+    is logged. Most rows are not: a row is logged once 0.04 s of game time has passed, and the recordings'
+    intervals (0.033 / 0.067 s on Chesterfun and ancabilloni, 0.067 on rimoune, 0.05 on mnbf9rca, 0.06-0.11
+    on hmirzaei) hold one to five rendered frames. Then row m + 1's speed is the one after the frame before
+    it, some steps past pose m, and its command acted in the last frame's steps only; the earlier frames'
+    commands are unseen. The file-name timestamps do not say where those frames fall (Chesterfun logs
+    0.033 s intervals, shorter than the 0.04 s record period): putting the speed half an interval past
+    pose m, the last half-interval's steps under row m + 1's command and the rest under row m's or m + 1's,
+    left the braking rollouts no better on the laws as fitted (worst recording median / p90 0.089 / 0.221
+    and 0.094 / 0.304 against 0.086 / 0.212; re-fitting brake gain 3.59 / 4.5 x lag 0 / 0.03 / 0.06 s
+    found nothing better), so the rows keep this pairing.
     """
     shift = dict(speed=log.speed[1:], steer=log.steer[1:], throttle=log.throttle[1:], brake=log.brake[1:])
     return replace(log, t=log.t[:-1], row=log.row[:-1], x=log.x[:-1], z=log.z[:-1], yaw=log.yaw[:-1],
@@ -338,17 +347,51 @@ def windows(log: Log, params: SimParams) -> tuple[Windows, np.ndarray, np.ndarra
     return found, steps, flags
 
 
+@dataclass(frozen=True)
+class WindowError:
+    """One 1 s rollout: where it starts in the csv, its class, and how far ours ends from the log."""
+
+    row: int  # csv line of the window's first row
+    kind: str
+    start: int  # index of its first and last row in the frame-aligned log
+    end: int
+    speed_err: float  # [m/s] ours - logged at the last row
+    yaw_err: float  # [deg] ours - logged, signed
+
+
+def window_errors(log: Log, params: SimParams, world: World, every: int = 1) -> tuple[list[WindowError], Counter]:
+    """Every ``every``-th window's rollout error on ``world``, and the rows left out by reason."""
+    found, steps, flags = windows(log, params)
+    errors = []
+    for start, end, kind in list(zip(found.starts, found.ends, found.classes))[::every]:
+        state = rollout(log, start, end, steps, flags[start], params, world)
+        errors.append(WindowError(row=int(log.row[start]), kind=str(kind), start=int(start), end=int(end),
+                                  speed_err=float(reported_speed(state, params) - log.speed[end]),
+                                  yaw_err=float(signed_angle(state.yaw - log.yaw[end]))))
+    return errors, found.skipped
+
+
 def rollout_errors(log: Log, params: SimParams, world: World,
                    every: int = 1) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], Counter]:
     """Per class, (speed errors [m/s], yaw errors [deg]) of the 1 s rollouts on ``world``; every ``every``-th
     window."""
-    found, steps, flags = windows(log, params)
-    errors: dict[str, tuple[list, list]] = {kind: ([], []) for kind in CLASSES}
-    for start, end, kind in list(zip(found.starts, found.ends, found.classes))[::every]:
-        state = rollout(log, start, end, steps, flags[start], params, world)
-        errors[kind][0].append(reported_speed(state, params) - log.speed[end])
-        errors[kind][1].append(float(signed_angle(state.yaw - log.yaw[end])))
-    return {kind: (np.asarray(s), np.asarray(y)) for kind, (s, y) in errors.items()}, found.skipped
+    found, skipped = window_errors(log, params, world, every)
+    return {kind: (np.asarray([w.speed_err for w in found if w.kind == kind]),
+                   np.asarray([w.yaw_err for w in found if w.kind == kind])) for kind in CLASSES}, skipped
+
+
+def window_lines(log: Log, errors: list[WindowError], kind: str) -> list[str]:
+    """One line per window of class ``kind``, worst speed error first: csv row, logged speed at its start and
+    end, our errors, and the commands it ran (brake, throttle, steer per row)."""
+    lines = []
+    for w in sorted((w for w in errors if w.kind == kind), key=lambda w: -abs(w.speed_err)):
+        rows = slice(w.start, w.end)
+        commands = "  ".join(f"{name} " + " ".join(f"{value:.2f}" for value in column[rows])
+                             for name, column in (("brake", log.brake), ("throttle", log.throttle),
+                                                  ("steer", log.steer)))
+        lines.append(f"{log.name} row {w.row}: v {log.speed[w.start]:+.3f} -> {log.speed[w.end]:+.3f} m/s, "
+                     f"error {w.speed_err:+.3f} m/s {w.yaw_err:+.2f} deg; {commands}")
+    return lines
 
 
 def summarise(errors: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict:
@@ -541,12 +584,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("recordings", nargs="*", type=Path,
                         help="recording folders (default: $ROVER_RECORDINGS/* and the Udacity test_dataset)")
     parser.add_argument("--every", type=int, default=1, help="roll out every N-th window only (faster)")
+    parser.add_argument("--windows", choices=CLASSES, metavar="CLASS",
+                        help=f"instead of the table, list every window of CLASS ({', '.join(CLASSES)}), worst first")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if args.every < 1:
         parser.error(f"--every must be >= 1, got {args.every}")
     paths = args.recordings or default_recordings()
     params = SimParams()
+    if args.windows:
+        world = recorded_world()
+        for path in paths:
+            try:
+                log = frame_aligned(load_log(path))
+            except (OSError, ValueError) as exc:
+                print(f"{path}: {exc}", file=sys.stderr)
+                return 2
+            print("\n".join(window_lines(log, window_errors(log, params, world, args.every)[0], args.windows)))
+        return 0
     results = {}
     for path in paths:
         try:
