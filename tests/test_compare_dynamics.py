@@ -68,6 +68,8 @@ def test_drive_laws_follow_unity_within_the_targets_on_every_recording(figures):
         for kind in ("accelerating", "coasting", "steering"):
             if rollout[kind]["n"] >= 20:
                 assert rollout[kind]["speed_err_p90"] <= 0.14, (name, kind, rollout[kind])
+        if rollout["turn_in_place"]["n"] >= 20:  # the issue's target (rimoune 0.175 while the turn let it coast)
+            assert rollout["turn_in_place"]["speed_err_p90"] <= 0.10, (name, rollout["turn_in_place"])
         assert rollout["accelerating"]["yaw_err_median_deg"] <= 0.5, name
         if rollout["coasting"]["n"] >= 20:
             assert rollout["coasting"]["speed_err_median"] <= 0.03, name
@@ -130,3 +132,18 @@ def test_the_command_line_lists_one_class_of_windows(recordings_dir, capsys):
     assert len(lines) == 13 and all(line.startswith("Chesterfun row ") for line in lines)
     with pytest.raises(SystemExit):
         main([str(recordings_dir / "Chesterfun"), "--windows", "parking"])
+
+
+def test_turning_in_place_on_a_wall_foot_swings_the_centre_of_mass_with_the_ground(recordings_dir, world):
+    """rimoune, csv rows 387-391: turning in place on the wall foot it rolled back down from, the origin moves 1 cm
+    while Speed (the centre of mass's) runs from +0.1 to -0.2 m/s as the ground under the turning wheels tilts
+    the body; the held origin with the pitch-driven centre of mass follows it (0.17-0.20 m/s off when the rover
+    coasted through its turn). Rows 393-396 stay 0.16-0.20 off: their swing is larger than the ground's tilt here."""
+    log = frame_aligned(load_log(recordings_dir / "rimoune"))
+    found, steps, flags = windows(log, PARAMS)
+    starts = [(start, end) for start, end, kind in zip(found.starts, found.ends, found.classes)
+              if 387 <= log.row[start] <= 391 and kind == "turn_in_place"]
+    assert len(starts) == 5
+    errors = [reported_speed(rollout(log, start, end, steps, flags[start], PARAMS, world), PARAMS) - log.speed[end]
+              for start, end in starts]
+    assert np.all(np.abs(errors) <= 0.06), errors

@@ -188,6 +188,16 @@ def test_no_turn_in_place_with_any_brake_or_above_the_speed_threshold(world):
     assert slow.turning_in_place
 
 
+def test_turning_in_place_holds_the_origin_and_the_centre_of_mass_swings_about_it(world):
+    """The wheels at +-45 deg roll with the turn only: a rover turning in at 0.3 m/s stops where it is, and its
+    Speed (the centre of mass's) is what is left of the swing about the held wheels."""
+    first = transition(moving(world, 0.3, yaw=90.0), Control(steer=15.0), PARAMS, world, DT)
+    assert first.turning_in_place and first.held and (first.x, first.z) == (100.0, 100.0)
+    later = run(world, first, Control(steer=15.0), 2.0)
+    assert (later.x, later.z) == (100.0, 100.0) and later.yaw == pytest.approx(90.0 + 45.0 * (2.0 + DT), abs=0.01)
+    assert abs(reported_speed(first, PARAMS)) < 0.3 and abs(reported_speed(later, PARAMS)) < 0.05
+
+
 def test_turn_in_place_continues_past_the_speed_threshold_until_motor_input_or_zero_steer(world):
     state = replace(transition(at_rest(world), Control(steer=15.0), PARAMS, world, DT), vx=1.0)
     state = transition(state, Control(steer=15.0), PARAMS, world, DT)

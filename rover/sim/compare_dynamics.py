@@ -279,8 +279,8 @@ def yaw_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
 
 def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World) -> BodyState:
     """The body at row m: the logged pose and (centre of mass) speed; the suspension's pitch is the logged
-    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still.
-    The yaw rate and the brakes' lagging deceleration are what the rows before show: the yaw's rate from
+    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still or the rover
+    turns in place. The yaw rate and the brakes' lagging deceleration are what the rows before show: the yaw's rate from
     row m - 1, the brake law settled at row m - 1's brake."""
     heading = math.radians(log.yaw[m])
     rate = pitch_rate(log, m, steps, params)
@@ -288,7 +288,7 @@ def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: Sim
     state = settle(BodyState(x=float(log.x[m]), z=float(log.z[m]), yaw=float(log.yaw[m]),
                              vx=speed * math.cos(heading), vz=speed * math.sin(heading),
                              turning_in_place=bool(turning)), params, world)
-    held = not turning and log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed
+    held = bool(turning) or (log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed)
     return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held,
                    yaw_rate=0.0 if turning else yaw_rate(log, m, steps, params),
                    braking=brake_target(float(log.brake[m - 1]), speed, params) if m > 0 else 0.0)

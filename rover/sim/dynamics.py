@@ -488,13 +488,19 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     held = False
     braking = 0.0
     if turning:
-        yaw_rate = yaw_rate_step(state.yaw_rate, 0.0, 0.0, params, dt)
-        scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
-        vx, vz = state.vx * scale, state.vz * scale
+        # The wheels stand at +-45 deg, tangent to the turn (sim-facts §2): they roll with it but would skid sideways
+        # under any translation, so they hold the origin as braked wheels do, and the centre of mass swings about it
+        # (its velocity is set from the body's whole pitch rate once the ground under the turned wheels is known).
+        yaw_rate = 0.0
+        heading = math.radians(yaw)
+        v = state.vx * math.cos(heading) + state.vz * math.sin(heading)
+        pitch_rate = state.accel_pitch_rate if state.held else catch(v, state.accel_pitch_rate, params)[1]
+        accel_pitch, pitch_rate = pitch_step(state.accel_pitch, pitch_rate, 0.0, params.held_pitch_frequency,
+                                             params.held_pitch_damping, dt)
+        held = True
         yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
-        accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, 0.0, params.pitch_frequency,
-                                             params.pitch_damping, dt)
-        x, z = state.x + vx * dt, state.z + vz * dt
+        vx = vz = 0.0
+        x, z = state.x, state.z
     else:
         heading = math.radians(yaw)
         c, sn = math.cos(heading), math.sin(heading)
@@ -537,7 +543,14 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     contact = False
     if world.clearance_at(x, z) <= reach(params):
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
-    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held, yaw_rate=yaw_rate,
-                    braking=braking,
-                    accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate, contact=contact)
-    return settle(moved, params, world)
+    moved = settle(replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held,
+                           yaw_rate=yaw_rate, braking=braking, accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate,
+                           contact=contact), params, world)
+    if not turning:
+        return moved
+    # Turning in place over uneven ground tilts the body with the ground under its wheels, and the centre of mass,
+    # com_below_origin below the held origin, moves with the whole pitch rate (rimoune, csv rows 387-412: the origin
+    # moves 1 cm in 1.7 s of turning on a wall foot while Speed swings between -0.05 and -0.25 m/s with the pitch).
+    centre = -params.com_below_origin * math.radians(pitch_rate + (moved.terrain_pitch - state.terrain_pitch) / dt)
+    heading = math.radians(moved.yaw)
+    return replace(moved, vx=centre * math.cos(heading), vz=centre * math.sin(heading))
