@@ -140,6 +140,9 @@ class SimParams:
     # held_pitch_damping: kept 0.3 / 0.5 / 0.7 x damping 0.2 / 0.3 / 0.45 gave worst-recording median / p90
     # 0.092 / 0.302 at (0.3, 0.2), 0.093 / 0.321 at (0.5, 0.3), 0.090 / 0.375 at (0.7, 0.45); 0 (the whole
     # change on the centre of mass, as before) with 0.12: 0.102 / 0.387. Four of five braking recordings improve.
+    # Turning in place, the wheels at +-45 deg hold the origin the same way (the catch and the swing as here, with
+    # the ground's tilt under the turning wheels added to the pitch rate): with these values, unfitted there, the
+    # turn-in-place speed error p90 went 0.175 -> 0.081 (rimoune), 0.081 -> 0.061 (mnbf9rca), medians <= 0.022.
     catch_speed_kept: float = 0.3  # [E]
     held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
     held_pitch_damping: float = 0.2  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
