@@ -10,8 +10,8 @@ import pytest
 
 from rover.recording import read_recording
 from rover.sim.compare_dynamics import (CLASSES, dynamics_figures, fit_laws, frame_aligned, frame_time,
-                                        interval_samples, load_log, main, rollout, rollout_errors, window_errors,
-                                        window_lines, windows)
+                                        interval_samples, load_log, main, rocks_standing, rollout, rollout_errors,
+                                        sample_rocks, window_errors, window_lines, windows)
 from rover.sim.dynamics import SimParams, reported_speed
 from rover.sim.world import unity_world
 
@@ -147,3 +147,24 @@ def test_turning_in_place_on_a_wall_foot_swings_the_centre_of_mass_with_the_grou
     errors = [reported_speed(rollout(log, start, end, steps, flags[start], PARAMS, world), PARAMS) - log.speed[end]
               for start, end in starts]
     assert np.all(np.abs(errors) <= 0.06), errors
+
+
+def test_a_pickup_shows_where_a_sample_rock_stood_and_the_wheel_that_meets_it_tilts_the_rover(recordings_dir, world):
+    """ancabilloni ends picking up the sample at spawn point 7 (the pose frozen 9 s); before that, at csv rows
+    475-477, its front right wheel runs onto the rock: logged pitch -0.67 / -2.08 deg, roll +0.95 / +2.21. The
+    rollout from row 463 tilts the same way at row 476 (pitch -0.97, roll +1.30; on the floor alone 0.11, 0.31)."""
+    found_rocks = {}
+    for name in ("ancabilloni", "Chesterfun", "hmirzaei"):
+        found_rocks[name] = sample_rocks(frame_aligned(load_log(recordings_dir / name)), PARAMS, world)
+    assert [rock[:2] for _, rock in found_rocks["ancabilloni"]] == [(144.631, 94.533)]  # spawn point 7
+    assert [rock[:2] for _, rock in found_rocks["Chesterfun"]] == [(103.774, 192.692)]  # spawn point 10
+    assert found_rocks["hmirzaei"] == []
+    log = frame_aligned(load_log(recordings_dir / "ancabilloni"))
+    found, steps, flags = windows(log, PARAMS)
+    start = int(np.flatnonzero(log.row == 463)[0])
+    rocks = rocks_standing(found_rocks["ancabilloni"], start)
+    assert len(rocks) == 1 and rocks_standing(found_rocks["ancabilloni"], found_rocks["ancabilloni"][0][0]) == ()
+    end = int(np.flatnonzero(log.row == 476)[0])
+    on_rock = rollout(log, start, end, steps, flags[start], PARAMS, world, rocks)
+    level = rollout(log, start, end, steps, flags[start], PARAMS, world)
+    assert level.pitch - on_rock.pitch > 0.8 and on_rock.roll - level.roll > 0.8  # 1.1 and 1.0 deg

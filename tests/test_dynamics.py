@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_target, reported_speed, settle,
-                            start_fixed_turn, transition, wheel_ground)
+from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_target, reported_speed, rock_top,
+                                settle, start_fixed_turn, transition, wheel_ground)
 from rover.sim.world import flat_world
 
 PARAMS = SimParams()
@@ -269,3 +269,28 @@ def test_a_wheel_beside_a_boulder_face_stands_on_the_floor_but_rides_up_a_wall(w
     assert boulder.height_at_point(100.59, 100.0) > 0.1 and wheel_ground(boulder, 100.59, 100.0) == 0.0
     wall = replace(boulder, boulders=np.zeros_like(blocked))
     assert wheel_ground(wall, 100.59, 100.0) == wall.height_at_point(100.59, 100.0)
+
+
+def test_a_wheel_whose_centre_passes_over_a_sample_rock_stands_on_it(world):
+    """Unity's WheelCollider finds the ground with a ray through the wheel centre: over a sample rock it stands on
+    the rock's dome (front right here: nose up, right side up), and off it on the floor again."""
+    size = 0.17
+    top = PARAMS.sample_height_per_size * size
+    assert rock_top(((0.0, 0.0, size),), 0.0, 0.0, PARAMS) == pytest.approx(top)
+    assert rock_top(((0.0, 0.0, size),), size / 2, 0.0, PARAMS) == 0.0
+    front_right = (100.0 + PARAMS.wheel_ahead, 100.0 - PARAMS.track / 2, size)
+    on_rock = settle(BodyState(x=100.0, z=100.0, yaw=0.0), PARAMS, world, (front_right,))
+    assert on_rock.terrain_pitch == pytest.approx(-math.degrees(math.atan2(top / 2, PARAMS.wheelbase)))
+    assert on_rock.roll == pytest.approx(math.degrees(math.atan2(top / 2, PARAMS.track)))
+    assert on_rock.elevation == pytest.approx(top / 4 - PARAMS.origin_below_ground)
+    driven = run(world, moving(world, 1.0), Control(throttle=0.1), 1.5)
+    rocks = ((100.6, 100.0 - PARAMS.track / 2, size),)
+    state, pitches = moving(world, 1.0), []
+    for _ in range(75):
+        state = transition(state, Control(throttle=0.1), PARAMS, world, DT, rocks)
+        pitches.append(state.terrain_pitch)
+    assert min(pitches) < -2.0 and max(pitches) > 2.0  # the front wheel rides over it, then the rear one
+    # gravity pulls along the body's pitch (as on the wall feet): back while the front wheel is up, on while the
+    # rear one is; the rover comes off the rock at its speed, 0.09 m behind
+    assert pitches[-1] == 0.0 and state.horizontal_speed == pytest.approx(driven.horizontal_speed, abs=0.03)
+    assert 0.0 < driven.x - state.x < 0.15

@@ -213,3 +213,18 @@ def test_a_late_event_lets_its_wait_pass_under_the_old_command_first(world):
     assert late.body.horizontal_speed > prompt.body.horizontal_speed  # still accelerating for those 0.5 s
     with pytest.raises(ValueError, match="late"):
         late.step("data", data(), late=-0.1)
+
+
+def test_a_sample_rock_on_the_ground_lifts_the_wheel_over_it_until_it_is_picked_up(sim):
+    """Samples are physical rocks (sim-facts §3): with one under the front right wheel the telemetry shows the
+    rover nose up and right side up; once it is collected the rover stands level again."""
+    yaw = math.radians(sim.body.yaw)
+    ahead, right = sim.params.wheel_ahead, sim.params.track / 2
+    sample = sim.samples[0]
+    sample.x = sim.body.x + ahead * math.cos(yaw) + right * math.sin(yaw)
+    sample.z = sim.body.z + ahead * math.sin(yaw) - right * math.cos(yaw)
+    telemetry = parse_telemetry(sim.step("data", data())[0])
+    assert 1.0 < 360.0 - telemetry.pitch < 10.0 and 1.0 < telemetry.roll < 10.0
+    sample.stage = "collected"
+    telemetry = parse_telemetry(sim.step("data", data())[0])
+    assert min(telemetry.pitch, 360.0 - telemetry.pitch) < 0.5 and min(telemetry.roll, 360.0 - telemetry.roll) < 0.5

@@ -56,8 +56,8 @@ from pathlib import Path
 import numpy as np
 
 from rover.recording import read_recording
-from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, brake_target,
-                                origin_speed, reported_speed, settle, slope_acceleration, transition)
+from rover.sim.dynamics import (BodyState, Control, Rock, SimParams, bicycle_yaw_rate, brake_deceleration,
+                                brake_target, origin_speed, reported_speed, settle, slope_acceleration, transition)
 from rover.sim.world import World, unity_world
 
 log = logging.getLogger(__name__)
@@ -73,6 +73,7 @@ JUMP_SLACK = 0.05  # [m] distance beyond what the logged speeds explain that mak
 JUMP_YAW_RATE = 90.0  # [deg/s] yaw change faster than this (2x turn in place) makes a pose jump
 PHASE_WINDOW = 30  # [intervals] either side, to find the clock phase from
 BRAKE_RUN = 0.2  # [s] shortest run of brake-1 frames that the deceleration at brake 1 is measured on
+PICKUP_FREEZE = 5.0  # [s] a pose exactly still this long beside a spawn point is a pickup (sample_rocks)
 
 
 @dataclass(frozen=True)
@@ -277,7 +278,44 @@ def yaw_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
     return float(signed_angle(log.yaw[m] - log.yaw[m - 1]) / seconds) if seconds > 0 else 0.0
 
 
-def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World) -> BodyState:
+def sample_rocks(log: Log, params: SimParams, world: World) -> list[tuple[int, Rock]]:
+    """The sample rocks the log shows, each with the row its pickup starts at (the rock stands until then).
+
+    A recording does not log its samples, but a pickup shows one: the rover turns kinematic, so its pose stays
+    exactly still and Speed reads 0 for the pickup's 10 s (``PICKUP_FREEZE`` of them is enough), and the sample is
+    the one the near-sample capsule reached: the spawn point within ``near_sample_radius`` of the point
+    ``near_sample_ahead`` ahead. Its size is not logged: the middle of ``sample_scale`` [E].
+    """
+    frozen = ((np.diff(log.x) == 0) & (np.diff(log.z) == 0) & (np.diff(log.yaw) == 0) & (np.diff(log.pitch) == 0)
+              & (np.diff(log.roll) == 0) & (log.speed[1:] == 0))
+    size = sum(params.sample_scale) / 2
+    rocks, m = [], 0
+    while m < len(frozen):
+        if not frozen[m]:
+            m += 1
+            continue
+        last = m
+        while last < len(frozen) and frozen[last]:
+            last += 1
+        if log.t[last] - log.t[m] >= PICKUP_FREEZE:
+            heading = math.radians(log.yaw[m])
+            reach_x = log.x[m] + params.near_sample_ahead * math.cos(heading)
+            reach_z = log.z[m] + params.near_sample_ahead * math.sin(heading)
+            off = np.hypot(world.spawn_points[:, 0] - reach_x, world.spawn_points[:, 1] - reach_z)
+            if len(off) and off.min() <= params.near_sample_radius:
+                point = world.spawn_points[int(off.argmin())]
+                rocks.append((m, (float(point[0]), float(point[1]), size)))
+        m = last
+    return rocks
+
+
+def rocks_standing(rocks: list[tuple[int, Rock]], row: int) -> tuple[Rock, ...]:
+    """The sample rocks still on the ground at log index ``row`` (picked up later)."""
+    return tuple(rock for picked, rock in rocks if picked > row)
+
+
+def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World,
+                 rocks: tuple[Rock, ...] = ()) -> BodyState:
     """The body at row m: the logged pose and (centre of mass) speed; the suspension's pitch is the logged
     pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still or the rover
     turns in place. The yaw rate and the brakes' lagging deceleration are what the rows before show: the yaw's rate from
@@ -287,7 +325,7 @@ def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: Sim
     speed = float(log.speed[m])
     state = settle(BodyState(x=float(log.x[m]), z=float(log.z[m]), yaw=float(log.yaw[m]),
                              vx=speed * math.cos(heading), vz=speed * math.sin(heading),
-                             turning_in_place=bool(turning)), params, world)
+                             turning_in_place=bool(turning)), params, world, rocks)
     held = bool(turning) or (log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed)
     return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held,
                    yaw_rate=0.0 if turning else yaw_rate(log, m, steps, params),
@@ -295,14 +333,15 @@ def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: Sim
 
 
 def rollout(log: Log, start: int, end: int, steps: np.ndarray, turning: bool, params: SimParams,
-            world: World) -> BodyState:
-    """Run rows start..end-1's commands from the logged state at ``start`` to frame ``end``'s step."""
-    state = logged_state(log, start, steps, turning, params, world)
+            world: World, rocks: tuple[Rock, ...] = ()) -> BodyState:
+    """Run rows start..end-1's commands from the logged state at ``start`` to frame ``end``'s step, among the
+    sample ``rocks``."""
+    state = logged_state(log, start, steps, turning, params, world, rocks)
     for m in range(start, end):
         control = Control(throttle=float(log.throttle[m]), brake=float(log.brake[m]),
                           steer=float(np.clip(log.steer[m], -params.max_steer, params.max_steer)))
         for _ in range(int(steps[m + 1] - steps[m])):
-            state = transition(state, control, params, world, params.physics_dt)
+            state = transition(state, control, params, world, params.physics_dt, rocks)
     return state
 
 
@@ -362,9 +401,10 @@ class WindowError:
 def window_errors(log: Log, params: SimParams, world: World, every: int = 1) -> tuple[list[WindowError], Counter]:
     """Every ``every``-th window's rollout error on ``world``, and the rows left out by reason."""
     found, steps, flags = windows(log, params)
+    rocks = sample_rocks(log, params, world)
     errors = []
     for start, end, kind in list(zip(found.starts, found.ends, found.classes))[::every]:
-        state = rollout(log, start, end, steps, flags[start], params, world)
+        state = rollout(log, start, end, steps, flags[start], params, world, rocks_standing(rocks, start))
         errors.append(WindowError(row=int(log.row[start]), kind=str(kind), start=int(start), end=int(end),
                                   speed_err=float(reported_speed(state, params) - log.speed[end]),
                                   yaw_err=float(signed_angle(state.yaw - log.yaw[end]))))
@@ -430,10 +470,11 @@ def brake_decel_at_1(log: Log, params: SimParams, world: World) -> dict[str, flo
     clean = row_faults(log, params) == ""
     intervals = interval_faults(log)
     clean[1:] &= intervals == ""
+    rocks = sample_rocks(log, params, world)
     real, sim = [], []
     for first, last in brake_runs(log, clean):
         seconds = (steps[last] - steps[first]) * params.physics_dt
-        state = rollout(log, first, last, steps, flags[first], params, world)
+        state = rollout(log, first, last, steps, flags[first], params, world, rocks_standing(rocks, first))
         real.append((log.speed[first] - log.speed[last]) / seconds)
         sim.append((log.speed[first] - reported_speed(state, params)) / seconds)
     if not real:

@@ -154,6 +154,13 @@ class SimParams:
     flatbed_slots: int = 12
     sample_count: int = 6  # ObjectiveSpawner.spawnCount
     sample_scale: tuple[float, float] = (0.14, 0.20)  # [m] rock size range after the random scale
+    # A sample is a physical rock (a convex MeshCollider, sim-facts §3), and a WheelCollider finds the ground with a
+    # ray down through its centre: a wheel whose centre passes over a rock stands on it. [E] Its height, from the
+    # prefabs' rock-centre heights over their widths (0.153 / 0.38, 0.135 / 0.39, 0.112 / 0.34 before the common
+    # scale) with the rock resting on the ground: about 0.7 of its width, a dome. On ancabilloni (csv rows 475-480)
+    # the front right wheel's centre runs onto the rock at spawn point 7 and the rover pitches 5.4 deg nose up and
+    # rolls 2.8 deg as it slows from 0.61 to 0.25 m/s.
+    sample_height_per_size: float = 0.7
 
     def __post_init__(self):
         if self.physics_dt <= 0:
@@ -407,6 +414,20 @@ def push_out(world: World, x: float, z: float, yaw: float, vx: float, vz: float,
     return x, z, yaw, vx, vz, touching
 
 
+Rock = tuple[float, float, float]  # a sample rock on the ground: x, z [m], size across [m]
+
+
+def rock_top(rocks: tuple[Rock, ...], x: float, z: float, params: SimParams) -> float:
+    """[m] the height of the sample rocks' domes at (x, z) above the ground they stand on (0 off every rock)."""
+    top = 0.0
+    for rock_x, rock_z, size in rocks:
+        reach_sq = (size / 2) ** 2
+        off_sq = (x - rock_x) ** 2 + (z - rock_z) ** 2
+        if off_sq < reach_sq:
+            top = max(top, params.sample_height_per_size * size * math.sqrt(1.0 - off_sq / reach_sq))
+    return top
+
+
 def wheel_ground(world: World, x: float, z: float) -> float:
     """[m] the ground a wheel at (x, z) rests on: the terrain's bilinear height, but beside a boulder (one of the
     four cells it interpolates between is a boulder's) the lowest of the others. A boulder is a rock standing on
@@ -428,16 +449,19 @@ def wheel_ground(world: World, x: float, z: float) -> float:
     return min(ground) if ground else height
 
 
-def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
-    """Elevation, terrain pitch and roll from the ground under the four wheels (:func:`wheel_ground`)."""
-    if world.clearance_at(state.x, state.z) > reach(params):
+def settle(state: BodyState, params: SimParams, world: World, rocks: tuple[Rock, ...] = ()) -> BodyState:
+    """Elevation, terrain pitch and roll from the ground under the four wheels (:func:`wheel_ground`), sample
+    ``rocks`` on the ground included (:func:`rock_top`)."""
+    near = tuple(rock for rock in rocks if (rock[0] - state.x) ** 2 + (rock[1] - state.z) ** 2 < reach(params) ** 2)
+    if not near and world.clearance_at(state.x, state.z) > reach(params):
         return replace(state, elevation=-params.origin_below_ground, terrain_pitch=0.0, roll=0.0)
     heading = math.radians(state.yaw)
     c, s = math.cos(heading), math.sin(heading)
     half = params.track / 2
-    fl, fr, rl, rr = (wheel_ground(world, state.x + ahead * c - left * s, state.z + ahead * s + left * c)
-                      for ahead, left in ((params.wheel_ahead, half), (params.wheel_ahead, -half),
-                                          (-params.wheel_behind, half), (-params.wheel_behind, -half)))
+    wheels = [(state.x + ahead * c - left * s, state.z + ahead * s + left * c)
+              for ahead, left in ((params.wheel_ahead, half), (params.wheel_ahead, -half),
+                                  (-params.wheel_behind, half), (-params.wheel_behind, -half))]
+    fl, fr, rl, rr = (wheel_ground(world, x, z) + rock_top(near, x, z, params) for x, z in wheels)
     pitch = math.degrees(math.atan2((rl + rr) / 2 - (fl + fr) / 2, params.wheelbase))
     roll = math.degrees(math.atan2((fr + rr) / 2 - (fl + rl) / 2, params.track))
     return replace(state, elevation=float((fl + fr + rl + rr) / 4 - params.origin_below_ground),
@@ -474,10 +498,12 @@ def start_fixed_turn(state: BodyState, control: Control, angle: float, duration:
                    fixed_turn_target=unity_yaw + angle, fixed_turn_rate=rate)
 
 
-def transition(state: BodyState, control: Control, params: SimParams, world: World, dt: float) -> BodyState:
-    """One physics step of ``dt`` seconds under the stored ``control``; returns the new state."""
+def transition(state: BodyState, control: Control, params: SimParams, world: World, dt: float,
+               rocks: tuple[Rock, ...] = ()) -> BodyState:
+    """One physics step of ``dt`` seconds under the stored ``control`` among the sample ``rocks`` on the ground;
+    returns the new state."""
     if state.fixed_turn_target is not None:
-        return settle(_fixed_turn_step(state, dt), params, world)
+        return settle(_fixed_turn_step(state, dt), params, world, rocks)
     if state.kinematic:
         return state
     s = control.steer / params.max_steer
@@ -548,7 +574,7 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
     moved = settle(replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held,
                            yaw_rate=yaw_rate, braking=braking, accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate,
-                           contact=contact), params, world)
+                           contact=contact), params, world, rocks)
     if not turning:
         return moved
     # Turning in place over uneven ground tilts the body with the ground under its wheels, and the centre of mass,

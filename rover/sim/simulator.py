@@ -248,8 +248,9 @@ class RoverSim:
     def _run_physics(self) -> None:
         """Physics steps up to the current time under the applied command, then pickup and near-sample."""
         dt = self.params.physics_dt
+        rocks = tuple((sample.x, sample.z, sample.size) for sample in self.samples if sample.stage == "ground")
         while self.physics_time + dt <= self.time + 1e-9:
-            self.body = transition(self.body, self.applied, self.params, self.world, dt)
+            self.body = transition(self.body, self.applied, self.params, self.world, dt, rocks)
             self.physics_time += dt
         self._update_pickup()
         if self.pickup is None:
