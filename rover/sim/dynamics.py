@@ -452,8 +452,9 @@ def wheel_ground(world: World, x: float, z: float) -> float:
 def settle(state: BodyState, params: SimParams, world: World, rocks: tuple[Rock, ...] = ()) -> BodyState:
     """Elevation, terrain pitch and roll from the ground under the four wheels (:func:`wheel_ground`), sample
     ``rocks`` on the ground included (:func:`rock_top`)."""
-    near = tuple(rock for rock in rocks if (rock[0] - state.x) ** 2 + (rock[1] - state.z) ** 2 < reach(params) ** 2)
-    if not near and world.clearance_at(state.x, state.z) > reach(params):
+    limit = reach(params)
+    near = tuple(rock for rock in rocks if (rock[0] - state.x) ** 2 + (rock[1] - state.z) ** 2 < limit * limit)
+    if not near and world.clearance_at(state.x, state.z) > limit:
         return replace(state, elevation=-params.origin_below_ground, terrain_pitch=0.0, roll=0.0)
     heading = math.radians(state.yaw)
     c, s = math.cos(heading), math.sin(heading)

@@ -41,7 +41,8 @@ import numpy as np
 import pybase64
 
 from rover.sim.camera import CameraModel, CameraPose, Renderer, camera_pose
-from rover.sim.dynamics import BodyState, Control, SimParams, reported_speed, settle, start_fixed_turn, transition
+from rover.sim.dynamics import (BodyState, Control, SimParams, reach, reported_speed, settle, start_fixed_turn,
+                                transition)
 from rover.protocol import encode_telemetry
 from rover.supporting_functions import encode_jpeg_b64
 from rover.sim.world import World
@@ -248,7 +249,9 @@ class RoverSim:
     def _run_physics(self) -> None:
         """Physics steps up to the current time under the applied command, then pickup and near-sample."""
         dt = self.params.physics_dt
-        rocks = tuple((sample.x, sample.z, sample.size) for sample in self.samples if sample.stage == "ground")
+        near = reach(self.params) + self.params.max_forward_speed * (self.time - self.physics_time) + 1.0  # [m]
+        rocks = tuple((sample.x, sample.z, sample.size) for sample in self.samples if sample.stage == "ground"
+                      and abs(sample.x - self.body.x) < near and abs(sample.z - self.body.z) < near)
         while self.physics_time + dt <= self.time + 1e-9:
             self.body = transition(self.body, self.applied, self.params, self.world, dt, rocks)
             self.physics_time += dt
