@@ -141,11 +141,18 @@ class SimParams:
     # 0.092 / 0.302 at (0.3, 0.2), 0.093 / 0.321 at (0.5, 0.3), 0.090 / 0.375 at (0.7, 0.45); 0 (the whole
     # change on the centre of mass, as before) with 0.12: 0.102 / 0.387. Four of five braking recordings improve.
     # Turning in place, the wheels at +-45 deg hold the origin the same way (the catch and the swing as here, with
-    # the ground's tilt under the turning wheels added to the pitch rate): with these values, unfitted there, the
+    # the ground's tilt under the turning wheels added to the pitch rate): at (0.3, 0.2), unfitted there, the
     # turn-in-place speed error p90 went 0.175 -> 0.081 (rimoune), 0.081 -> 0.061 (mnbf9rca), medians <= 0.022.
-    catch_speed_kept: float = 0.3  # [E]
+    # Re-fitted with the turn in place holding the wheels and the sample rocks (python -m rover.sim.compare_dynamics;
+    # kept 0.3 / 0.5 / 0.6 / 0.7 x damping 0.2 / 0.25 / 0.3 / 0.35, held frequency 0.75 / 0.85 / 0.95): (0.6, 0.3)
+    # took the braking medians / p90 to 0.037-0.066 / 0.084-0.195 (from 0.036-0.071 / 0.092-0.212), turn in
+    # place to <= 0.016 / 0.086; a plateau, 2.19-2.26 x the targets on the worst recording for (0.5-0.7,
+    # 0.2-0.35) against 2.37 at (0.3, 0.2). Left out in turn, the held-out recording errs 0.034 / 0.091,
+    # 0.068 / 0.195, 0.044 / 0.172, 0.065 / 0.139, 0.073 / 0.148 (Chesterfun, ancabilloni, hmirzaei, mnbf9rca,
+    # rimoune; the fits pick kept 0.3-0.7, damping 0.2-0.3).
+    catch_speed_kept: float = 0.6  # [E]
     held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
-    held_pitch_damping: float = 0.2  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
+    held_pitch_damping: float = 0.3  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
     near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
     near_sample_radius: float = 0.58  # [m] [E] horizontal reach of the capsule test incl. rock radius
     pickup_phases: tuple[float, ...] = (1.0, 1.5, 1.5, 1.5, 1.5, 3.0)  # [s] the coroutine's waits
