@@ -151,7 +151,7 @@ def frame_aligned(log: Log) -> Log:
     commands are unseen. The file-name timestamps do not say where those frames fall (Chesterfun logs
     0.033 s intervals, shorter than the 0.04 s record period): putting the speed half an interval past
     pose m, the last half-interval's steps under row m + 1's command and the rest under row m's or m + 1's,
-    left the braking rollouts no better on the laws as fitted (worst recording median / p90 0.089 / 0.221
+    left the braking rollouts no better on 1c03efc's laws (worst recording median / p90 0.089 / 0.221
     and 0.094 / 0.304 against 0.086 / 0.212; re-fitting brake gain 3.59 / 4.5 x lag 0 / 0.03 / 0.06 s
     found nothing better), so the rows keep this pairing.
     """
