@@ -10,7 +10,8 @@ import pytest
 
 from rover.recording import read_recording
 from rover.sim.compare_dynamics import (CLASSES, dynamics_figures, fit_laws, frame_aligned, frame_time,
-                                        interval_samples, load_log, rollout, windows)
+                                        interval_samples, load_log, main, rocks_standing, rollout, rollout_errors,
+                                        sample_rocks, window_errors, window_lines, windows)
 from rover.sim.dynamics import SimParams, reported_speed
 from rover.sim.world import unity_world
 
@@ -67,6 +68,8 @@ def test_drive_laws_follow_unity_within_the_targets_on_every_recording(figures):
         for kind in ("accelerating", "coasting", "steering"):
             if rollout[kind]["n"] >= 20:
                 assert rollout[kind]["speed_err_p90"] <= 0.14, (name, kind, rollout[kind])
+        if rollout["turn_in_place"]["n"] >= 20:  # the issue's target (rimoune 0.175 while the turn let it coast)
+            assert rollout["turn_in_place"]["speed_err_p90"] <= 0.10, (name, rollout["turn_in_place"])
         assert rollout["accelerating"]["yaw_err_median_deg"] <= 0.5, name
         if rollout["coasting"]["n"] >= 20:
             assert rollout["coasting"]["speed_err_median"] <= 0.03, name
@@ -105,3 +108,63 @@ def test_rollouts_feel_gravity_where_the_rover_runs_onto_a_wall_foot(recordings_
     with_gravity, without = errors(PARAMS), errors(replace(PARAMS, gravity=0.0))
     assert np.all(np.abs(with_gravity) <= 0.12)  # 0.05-0.11 m/s
     assert np.all(np.abs(with_gravity) < 0.7 * np.abs(without))  # 0.08-0.20 m/s without the pull
+
+
+def test_each_window_is_listed_by_csv_row_worst_first_with_the_errors_the_table_pools(recordings_dir, world):
+    log = frame_aligned(load_log(recordings_dir / "ancabilloni"))
+    errors, _ = window_errors(log, PARAMS, world)
+    pooled, _ = rollout_errors(log, PARAMS, world)
+    braking = [w for w in errors if w.kind == "braking"]
+    assert np.array_equal(pooled["braking"][0], [w.speed_err for w in braking])
+    assert all(log.row[w.start] == w.row and log.brake[w.start:w.end].max() > 0 for w in braking)
+    lines = window_lines(log, errors, "braking")
+    assert len(lines) == len(braking) == 50
+    listed = [float(line.split("error ")[1].split()[0]) for line in lines]
+    assert listed == sorted(listed, key=lambda e: -abs(e))
+    worst = max(braking, key=lambda w: abs(w.speed_err))
+    commands = "brake " + " ".join(f"{brake:.2f}" for brake in log.brake[worst.start:worst.end])
+    assert lines[0].startswith(f"ancabilloni row {worst.row}: ") and commands in lines[0]
+
+
+def test_the_command_line_lists_one_class_of_windows(recordings_dir, capsys):
+    assert main([str(recordings_dir / "Chesterfun"), "--windows", "turn_in_place"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 13 and all(line.startswith("Chesterfun row ") for line in lines)
+    with pytest.raises(SystemExit):
+        main([str(recordings_dir / "Chesterfun"), "--windows", "parking"])
+
+
+def test_turning_in_place_on_a_wall_foot_swings_the_centre_of_mass_with_the_ground(recordings_dir, world):
+    """rimoune, csv rows 387-391: turning in place on the wall foot it rolled back down from, the origin moves 1 cm
+    while Speed (the centre of mass's) runs from +0.1 to -0.2 m/s as the ground under the turning wheels tilts
+    the body; the held origin with the pitch-driven centre of mass follows it (0.17-0.20 m/s off when the rover
+    coasted through its turn). Rows 393-396 stay 0.16-0.20 off: their swing is larger than the ground's tilt here."""
+    log = frame_aligned(load_log(recordings_dir / "rimoune"))
+    found, steps, flags = windows(log, PARAMS)
+    starts = [(start, end) for start, end, kind in zip(found.starts, found.ends, found.classes)
+              if 387 <= log.row[start] <= 391 and kind == "turn_in_place"]
+    assert len(starts) == 5
+    errors = [reported_speed(rollout(log, start, end, steps, flags[start], PARAMS, world), PARAMS) - log.speed[end]
+              for start, end in starts]
+    assert np.all(np.abs(errors) <= 0.06), errors
+
+
+def test_a_pickup_shows_where_a_sample_rock_stood_and_the_wheel_that_meets_it_tilts_the_rover(recordings_dir, world):
+    """ancabilloni ends picking up the sample at spawn point 7 (the pose frozen 9 s); before that, at csv rows
+    475-477, its front right wheel runs onto the rock: logged pitch -0.67 / -2.08 deg, roll +0.95 / +2.21. The
+    rollout from row 463 tilts the same way at row 476 (pitch -0.97, roll +1.30; on the floor alone 0.11, 0.31)."""
+    found_rocks = {}
+    for name in ("ancabilloni", "Chesterfun", "hmirzaei"):
+        found_rocks[name] = sample_rocks(frame_aligned(load_log(recordings_dir / name)), PARAMS, world)
+    assert [rock[:2] for _, rock in found_rocks["ancabilloni"]] == [(144.631, 94.533)]  # spawn point 7
+    assert [rock[:2] for _, rock in found_rocks["Chesterfun"]] == [(103.774, 192.692)]  # spawn point 10
+    assert found_rocks["hmirzaei"] == []
+    log = frame_aligned(load_log(recordings_dir / "ancabilloni"))
+    found, steps, flags = windows(log, PARAMS)
+    start = int(np.flatnonzero(log.row == 463)[0])
+    rocks = rocks_standing(found_rocks["ancabilloni"], start)
+    assert len(rocks) == 1 and rocks_standing(found_rocks["ancabilloni"], found_rocks["ancabilloni"][0][0]) == ()
+    end = int(np.flatnonzero(log.row == 476)[0])
+    on_rock = rollout(log, start, end, steps, flags[start], PARAMS, world, rocks)
+    level = rollout(log, start, end, steps, flags[start], PARAMS, world)
+    assert level.pitch - on_rock.pitch > 0.8 and on_rock.roll - level.roll > 0.8  # 1.1 and 1.0 deg

@@ -56,8 +56,8 @@ from pathlib import Path
 import numpy as np
 
 from rover.recording import read_recording
-from rover.sim.dynamics import (BodyState, Control, SimParams, bicycle_yaw_rate, brake_deceleration, brake_target,
-                                origin_speed, reported_speed, settle, slope_acceleration, transition)
+from rover.sim.dynamics import (BodyState, Control, Rock, SimParams, bicycle_yaw_rate, brake_deceleration,
+                                brake_target, origin_speed, reported_speed, settle, slope_acceleration, transition)
 from rover.sim.world import World, unity_world
 
 log = logging.getLogger(__name__)
@@ -73,6 +73,7 @@ JUMP_SLACK = 0.05  # [m] distance beyond what the logged speeds explain that mak
 JUMP_YAW_RATE = 90.0  # [deg/s] yaw change faster than this (2x turn in place) makes a pose jump
 PHASE_WINDOW = 30  # [intervals] either side, to find the clock phase from
 BRAKE_RUN = 0.2  # [s] shortest run of brake-1 frames that the deceleration at brake 1 is measured on
+PICKUP_FREEZE = 5.0  # [s] a pose exactly still this long beside a spawn point is a pickup (sample_rocks)
 
 
 @dataclass(frozen=True)
@@ -142,8 +143,17 @@ def frame_aligned(log: Log) -> Log:
     Unity's frame (RoverController, IRobotController): the physics steps use the command the previous
     frame stored; then Update logs the pose they produced, that stored command, and the speed the
     previous Update computed, and only then updates the speed. So row m + 1 holds the speed at row m's
-    pose and the command that moved the rover from pose m to pose m + 1 (exactly so when every frame
-    is logged; with unlogged frames between, their commands are unseen).
+    pose and the command that moved the rover from pose m to pose m + 1 exactly so when every frame
+    is logged. Most rows are not: a row is logged once 0.04 s of game time has passed, and the recordings'
+    intervals (0.033 / 0.067 s on Chesterfun and ancabilloni, 0.067 on rimoune, 0.05 on mnbf9rca, 0.06-0.11
+    on hmirzaei) hold one to five rendered frames. Then row m + 1's speed is the one after the frame before
+    it, some steps past pose m, and its command acted in the last frame's steps only; the earlier frames'
+    commands are unseen. The file-name timestamps do not say where those frames fall (Chesterfun logs
+    0.033 s intervals, shorter than the 0.04 s record period): putting the speed half an interval past
+    pose m, the last half-interval's steps under row m + 1's command and the rest under row m's or m + 1's,
+    left the braking rollouts no better on 1c03efc's laws (worst recording median / p90 0.089 / 0.221
+    and 0.094 / 0.304 against 0.086 / 0.212; re-fitting brake gain 3.59 / 4.5 x lag 0 / 0.03 / 0.06 s
+    found nothing better), so the rows keep this pairing.
     """
     shift = dict(speed=log.speed[1:], steer=log.steer[1:], throttle=log.throttle[1:], brake=log.brake[1:])
     return replace(log, t=log.t[:-1], row=log.row[:-1], x=log.x[:-1], z=log.z[:-1], yaw=log.yaw[:-1],
@@ -268,32 +278,70 @@ def yaw_rate(log: Log, m: int, steps: np.ndarray, params: SimParams) -> float:
     return float(signed_angle(log.yaw[m] - log.yaw[m - 1]) / seconds) if seconds > 0 else 0.0
 
 
-def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World) -> BodyState:
+def sample_rocks(log: Log, params: SimParams, world: World) -> list[tuple[int, Rock]]:
+    """The sample rocks the log shows, each with the row its pickup starts at (the rock stands until then).
+
+    A recording does not log its samples, but a pickup shows one: the rover turns kinematic, so its pose stays
+    exactly still and Speed reads 0 for the pickup's 10 s (``PICKUP_FREEZE`` of them is enough), and the sample is
+    the one the near-sample capsule reached: the spawn point within ``near_sample_radius`` of the point
+    ``near_sample_ahead`` ahead. Its size is not logged: the middle of ``sample_scale`` [E].
+    """
+    frozen = ((np.diff(log.x) == 0) & (np.diff(log.z) == 0) & (np.diff(log.yaw) == 0) & (np.diff(log.pitch) == 0)
+              & (np.diff(log.roll) == 0) & (log.speed[1:] == 0))
+    size = sum(params.sample_scale) / 2
+    rocks, m = [], 0
+    while m < len(frozen):
+        if not frozen[m]:
+            m += 1
+            continue
+        last = m
+        while last < len(frozen) and frozen[last]:
+            last += 1
+        if log.t[last] - log.t[m] >= PICKUP_FREEZE:
+            heading = math.radians(log.yaw[m])
+            reach_x = log.x[m] + params.near_sample_ahead * math.cos(heading)
+            reach_z = log.z[m] + params.near_sample_ahead * math.sin(heading)
+            off = np.hypot(world.spawn_points[:, 0] - reach_x, world.spawn_points[:, 1] - reach_z)
+            if len(off) and off.min() <= params.near_sample_radius:
+                point = world.spawn_points[int(off.argmin())]
+                rocks.append((m, (float(point[0]), float(point[1]), size)))
+        m = last
+    return rocks
+
+
+def rocks_standing(rocks: list[tuple[int, Rock]], row: int) -> tuple[Rock, ...]:
+    """The sample rocks still on the ground at log index ``row`` (picked up later)."""
+    return tuple(rock for picked, rock in rocks if picked > row)
+
+
+def logged_state(log: Log, m: int, steps: np.ndarray, turning: bool, params: SimParams, world: World,
+                 rocks: tuple[Rock, ...] = ()) -> BodyState:
     """The body at row m: the logged pose and (centre of mass) speed; the suspension's pitch is the logged
-    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still.
-    The yaw rate and the brakes' lagging deceleration are what the rows before show: the yaw's rate from
+    pitch less the ground's, its rate the logged pitch's, and the tyres hold the origin if it is still or the rover
+    turns in place. The yaw rate and the brakes' lagging deceleration are what the rows before show: the yaw's rate from
     row m - 1, the brake law settled at row m - 1's brake."""
     heading = math.radians(log.yaw[m])
     rate = pitch_rate(log, m, steps, params)
     speed = float(log.speed[m])
     state = settle(BodyState(x=float(log.x[m]), z=float(log.z[m]), yaw=float(log.yaw[m]),
                              vx=speed * math.cos(heading), vz=speed * math.sin(heading),
-                             turning_in_place=bool(turning)), params, world)
-    held = not turning and log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed
+                             turning_in_place=bool(turning)), params, world, rocks)
+    held = bool(turning) or (log.throttle[m] == 0 and abs(origin_speed(speed, rate, params)) < params.hold_speed)
     return replace(state, accel_pitch=float(log.pitch[m]) - state.terrain_pitch, accel_pitch_rate=rate, held=held,
                    yaw_rate=0.0 if turning else yaw_rate(log, m, steps, params),
                    braking=brake_target(float(log.brake[m - 1]), speed, params) if m > 0 else 0.0)
 
 
 def rollout(log: Log, start: int, end: int, steps: np.ndarray, turning: bool, params: SimParams,
-            world: World) -> BodyState:
-    """Run rows start..end-1's commands from the logged state at ``start`` to frame ``end``'s step."""
-    state = logged_state(log, start, steps, turning, params, world)
+            world: World, rocks: tuple[Rock, ...] = ()) -> BodyState:
+    """Run rows start..end-1's commands from the logged state at ``start`` to frame ``end``'s step, among the
+    sample ``rocks``."""
+    state = logged_state(log, start, steps, turning, params, world, rocks)
     for m in range(start, end):
         control = Control(throttle=float(log.throttle[m]), brake=float(log.brake[m]),
                           steer=float(np.clip(log.steer[m], -params.max_steer, params.max_steer)))
         for _ in range(int(steps[m + 1] - steps[m])):
-            state = transition(state, control, params, world, params.physics_dt)
+            state = transition(state, control, params, world, params.physics_dt, rocks)
     return state
 
 
@@ -338,17 +386,52 @@ def windows(log: Log, params: SimParams) -> tuple[Windows, np.ndarray, np.ndarra
     return found, steps, flags
 
 
+@dataclass(frozen=True)
+class WindowError:
+    """One 1 s rollout: where it starts in the csv, its class, and how far ours ends from the log."""
+
+    row: int  # csv line of the window's first row
+    kind: str
+    start: int  # index of its first and last row in the frame-aligned log
+    end: int
+    speed_err: float  # [m/s] ours - logged at the last row
+    yaw_err: float  # [deg] ours - logged, signed
+
+
+def window_errors(log: Log, params: SimParams, world: World, every: int = 1) -> tuple[list[WindowError], Counter]:
+    """Every ``every``-th window's rollout error on ``world``, and the rows left out by reason."""
+    found, steps, flags = windows(log, params)
+    rocks = sample_rocks(log, params, world)
+    errors = []
+    for start, end, kind in list(zip(found.starts, found.ends, found.classes))[::every]:
+        state = rollout(log, start, end, steps, flags[start], params, world, rocks_standing(rocks, start))
+        errors.append(WindowError(row=int(log.row[start]), kind=str(kind), start=int(start), end=int(end),
+                                  speed_err=float(reported_speed(state, params) - log.speed[end]),
+                                  yaw_err=float(signed_angle(state.yaw - log.yaw[end]))))
+    return errors, found.skipped
+
+
 def rollout_errors(log: Log, params: SimParams, world: World,
                    every: int = 1) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], Counter]:
     """Per class, (speed errors [m/s], yaw errors [deg]) of the 1 s rollouts on ``world``; every ``every``-th
     window."""
-    found, steps, flags = windows(log, params)
-    errors: dict[str, tuple[list, list]] = {kind: ([], []) for kind in CLASSES}
-    for start, end, kind in list(zip(found.starts, found.ends, found.classes))[::every]:
-        state = rollout(log, start, end, steps, flags[start], params, world)
-        errors[kind][0].append(reported_speed(state, params) - log.speed[end])
-        errors[kind][1].append(float(signed_angle(state.yaw - log.yaw[end])))
-    return {kind: (np.asarray(s), np.asarray(y)) for kind, (s, y) in errors.items()}, found.skipped
+    found, skipped = window_errors(log, params, world, every)
+    return {kind: (np.asarray([w.speed_err for w in found if w.kind == kind]),
+                   np.asarray([w.yaw_err for w in found if w.kind == kind])) for kind in CLASSES}, skipped
+
+
+def window_lines(log: Log, errors: list[WindowError], kind: str) -> list[str]:
+    """One line per window of class ``kind``, worst speed error first: csv row, logged speed at its start and
+    end, our errors, and the commands it ran (brake, throttle, steer per row)."""
+    lines = []
+    for w in sorted((w for w in errors if w.kind == kind), key=lambda w: -abs(w.speed_err)):
+        rows = slice(w.start, w.end)
+        commands = "  ".join(f"{name} " + " ".join(f"{value:.2f}" for value in column[rows])
+                             for name, column in (("brake", log.brake), ("throttle", log.throttle),
+                                                  ("steer", log.steer)))
+        lines.append(f"{log.name} row {w.row}: v {log.speed[w.start]:+.3f} -> {log.speed[w.end]:+.3f} m/s, "
+                     f"error {w.speed_err:+.3f} m/s {w.yaw_err:+.2f} deg; {commands}")
+    return lines
 
 
 def summarise(errors: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict:
@@ -387,10 +470,11 @@ def brake_decel_at_1(log: Log, params: SimParams, world: World) -> dict[str, flo
     clean = row_faults(log, params) == ""
     intervals = interval_faults(log)
     clean[1:] &= intervals == ""
+    rocks = sample_rocks(log, params, world)
     real, sim = [], []
     for first, last in brake_runs(log, clean):
         seconds = (steps[last] - steps[first]) * params.physics_dt
-        state = rollout(log, first, last, steps, flags[first], params, world)
+        state = rollout(log, first, last, steps, flags[first], params, world, rocks_standing(rocks, first))
         real.append((log.speed[first] - log.speed[last]) / seconds)
         sim.append((log.speed[first] - reported_speed(state, params)) / seconds)
     if not real:
@@ -541,12 +625,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("recordings", nargs="*", type=Path,
                         help="recording folders (default: $ROVER_RECORDINGS/* and the Udacity test_dataset)")
     parser.add_argument("--every", type=int, default=1, help="roll out every N-th window only (faster)")
+    parser.add_argument("--windows", choices=CLASSES, metavar="CLASS",
+                        help=f"instead of the table, list every window of CLASS ({', '.join(CLASSES)}), worst first")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if args.every < 1:
         parser.error(f"--every must be >= 1, got {args.every}")
     paths = args.recordings or default_recordings()
     params = SimParams()
+    if args.windows:
+        world = recorded_world()
+        for path in paths:
+            try:
+                log = frame_aligned(load_log(path))
+            except (OSError, ValueError) as exc:
+                print(f"{path}: {exc}", file=sys.stderr)
+                return 2
+            print("\n".join(window_lines(log, window_errors(log, params, world, args.every)[0], args.windows)))
+        return 0
     results = {}
     for path in paths:
         try:

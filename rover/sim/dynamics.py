@@ -140,9 +140,19 @@ class SimParams:
     # held_pitch_damping: kept 0.3 / 0.5 / 0.7 x damping 0.2 / 0.3 / 0.45 gave worst-recording median / p90
     # 0.092 / 0.302 at (0.3, 0.2), 0.093 / 0.321 at (0.5, 0.3), 0.090 / 0.375 at (0.7, 0.45); 0 (the whole
     # change on the centre of mass, as before) with 0.12: 0.102 / 0.387. Four of five braking recordings improve.
-    catch_speed_kept: float = 0.3  # [E]
+    # Turning in place, the wheels at +-45 deg hold the origin the same way (the catch and the swing as here, with
+    # the ground's tilt under the turning wheels added to the pitch rate): at (0.3, 0.2), unfitted there, the
+    # turn-in-place speed error p90 went 0.175 -> 0.081 (rimoune), 0.081 -> 0.061 (mnbf9rca), medians <= 0.022.
+    # Re-fitted with the turn in place holding the wheels and the sample rocks (python -m rover.sim.compare_dynamics;
+    # kept 0.3 / 0.5 / 0.6 / 0.7 x damping 0.2 / 0.25 / 0.3 / 0.35, held frequency 0.75 / 0.85 / 0.95): (0.6, 0.3)
+    # took the braking medians / p90 to 0.037-0.066 / 0.084-0.195 (from 0.036-0.071 / 0.092-0.212), turn in
+    # place to <= 0.016 / 0.086; a plateau, 2.19-2.26 x the targets on the worst recording for (0.5-0.7,
+    # 0.2-0.35) against 2.37 at (0.3, 0.2). Left out in turn, the held-out recording errs 0.034 / 0.091,
+    # 0.068 / 0.195, 0.044 / 0.172, 0.065 / 0.139, 0.073 / 0.148 (Chesterfun, ancabilloni, hmirzaei, mnbf9rca,
+    # rimoune; the fits pick kept 0.3-0.7, damping 0.2-0.3).
+    catch_speed_kept: float = 0.6  # [E]
     held_pitch_frequency: float = 0.85  # [Hz] [E] the pitch's swing about the held wheels (period 1.1-1.3 s)
-    held_pitch_damping: float = 0.2  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
+    held_pitch_damping: float = 0.3  # [E] its damping ratio (successive swings 2.6, 1.6, 1.2 deg; fit above)
     near_sample_ahead: float = 0.8435  # [m] capsule bottom sphere ahead of the origin
     near_sample_radius: float = 0.58  # [m] [E] horizontal reach of the capsule test incl. rock radius
     pickup_phases: tuple[float, ...] = (1.0, 1.5, 1.5, 1.5, 1.5, 3.0)  # [s] the coroutine's waits
@@ -151,6 +161,13 @@ class SimParams:
     flatbed_slots: int = 12
     sample_count: int = 6  # ObjectiveSpawner.spawnCount
     sample_scale: tuple[float, float] = (0.14, 0.20)  # [m] rock size range after the random scale
+    # A sample is a physical rock (a convex MeshCollider, sim-facts §3), and a WheelCollider finds the ground with a
+    # ray down through its centre: a wheel whose centre passes over a rock stands on it. [E] Its height, from the
+    # prefabs' rock-centre heights over their widths (0.153 / 0.38, 0.135 / 0.39, 0.112 / 0.34 before the common
+    # scale) with the rock resting on the ground: about 0.7 of its width, a dome. On ancabilloni (csv rows 475-480)
+    # the front right wheel's centre runs onto the rock at spawn point 7 and the rover pitches 5.4 deg nose up and
+    # rolls 2.8 deg as it slows from 0.61 to 0.25 m/s.
+    sample_height_per_size: float = 0.7
 
     def __post_init__(self):
         if self.physics_dt <= 0:
@@ -404,6 +421,20 @@ def push_out(world: World, x: float, z: float, yaw: float, vx: float, vz: float,
     return x, z, yaw, vx, vz, touching
 
 
+Rock = tuple[float, float, float]  # a sample rock on the ground: x, z [m], size across [m]
+
+
+def rock_top(rocks: tuple[Rock, ...], x: float, z: float, params: SimParams) -> float:
+    """[m] the height of the sample rocks' domes at (x, z) above the ground they stand on (0 off every rock)."""
+    top = 0.0
+    for rock_x, rock_z, size in rocks:
+        reach_sq = (size / 2) ** 2
+        off_sq = (x - rock_x) ** 2 + (z - rock_z) ** 2
+        if off_sq < reach_sq:
+            top = max(top, params.sample_height_per_size * size * math.sqrt(1.0 - off_sq / reach_sq))
+    return top
+
+
 def wheel_ground(world: World, x: float, z: float) -> float:
     """[m] the ground a wheel at (x, z) rests on: the terrain's bilinear height, but beside a boulder (one of the
     four cells it interpolates between is a boulder's) the lowest of the others. A boulder is a rock standing on
@@ -425,16 +456,20 @@ def wheel_ground(world: World, x: float, z: float) -> float:
     return min(ground) if ground else height
 
 
-def settle(state: BodyState, params: SimParams, world: World) -> BodyState:
-    """Elevation, terrain pitch and roll from the ground under the four wheels (:func:`wheel_ground`)."""
-    if world.clearance_at(state.x, state.z) > reach(params):
+def settle(state: BodyState, params: SimParams, world: World, rocks: tuple[Rock, ...] = ()) -> BodyState:
+    """Elevation, terrain pitch and roll from the ground under the four wheels (:func:`wheel_ground`), sample
+    ``rocks`` on the ground included (:func:`rock_top`)."""
+    limit = reach(params)
+    near = tuple(rock for rock in rocks if (rock[0] - state.x) ** 2 + (rock[1] - state.z) ** 2 < limit * limit)
+    if not near and world.clearance_at(state.x, state.z) > limit:
         return replace(state, elevation=-params.origin_below_ground, terrain_pitch=0.0, roll=0.0)
     heading = math.radians(state.yaw)
     c, s = math.cos(heading), math.sin(heading)
     half = params.track / 2
-    fl, fr, rl, rr = (wheel_ground(world, state.x + ahead * c - left * s, state.z + ahead * s + left * c)
-                      for ahead, left in ((params.wheel_ahead, half), (params.wheel_ahead, -half),
-                                          (-params.wheel_behind, half), (-params.wheel_behind, -half)))
+    wheels = [(state.x + ahead * c - left * s, state.z + ahead * s + left * c)
+              for ahead, left in ((params.wheel_ahead, half), (params.wheel_ahead, -half),
+                                  (-params.wheel_behind, half), (-params.wheel_behind, -half))]
+    fl, fr, rl, rr = (wheel_ground(world, x, z) + rock_top(near, x, z, params) for x, z in wheels)
     pitch = math.degrees(math.atan2((rl + rr) / 2 - (fl + fr) / 2, params.wheelbase))
     roll = math.degrees(math.atan2((fr + rr) / 2 - (fl + rl) / 2, params.track))
     return replace(state, elevation=float((fl + fr + rl + rr) / 4 - params.origin_below_ground),
@@ -471,10 +506,12 @@ def start_fixed_turn(state: BodyState, control: Control, angle: float, duration:
                    fixed_turn_target=unity_yaw + angle, fixed_turn_rate=rate)
 
 
-def transition(state: BodyState, control: Control, params: SimParams, world: World, dt: float) -> BodyState:
-    """One physics step of ``dt`` seconds under the stored ``control``; returns the new state."""
+def transition(state: BodyState, control: Control, params: SimParams, world: World, dt: float,
+               rocks: tuple[Rock, ...] = ()) -> BodyState:
+    """One physics step of ``dt`` seconds under the stored ``control`` among the sample ``rocks`` on the ground;
+    returns the new state."""
     if state.fixed_turn_target is not None:
-        return settle(_fixed_turn_step(state, dt), params, world)
+        return settle(_fixed_turn_step(state, dt), params, world, rocks)
     if state.kinematic:
         return state
     s = control.steer / params.max_steer
@@ -488,13 +525,19 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     held = False
     braking = 0.0
     if turning:
-        yaw_rate = yaw_rate_step(state.yaw_rate, 0.0, 0.0, params, dt)
-        scale = max(1.0 - params.coast_drag_per_speed * dt, 0.0)
-        vx, vz = state.vx * scale, state.vz * scale
+        # The wheels stand at +-45 deg, tangent to the turn (sim-facts §2): they roll with it but would skid sideways
+        # under any translation, so they hold the origin as braked wheels do, and the centre of mass swings about it
+        # (its velocity is set from the body's whole pitch rate once the ground under the turned wheels is known).
+        yaw_rate = 0.0
+        heading = math.radians(yaw)
+        v = state.vx * math.cos(heading) + state.vz * math.sin(heading)
+        pitch_rate = state.accel_pitch_rate if state.held else catch(v, state.accel_pitch_rate, params)[1]
+        accel_pitch, pitch_rate = pitch_step(state.accel_pitch, pitch_rate, 0.0, params.held_pitch_frequency,
+                                             params.held_pitch_damping, dt)
+        held = True
         yaw = (yaw + s * params.turn_in_place_rate * dt) % 360.0
-        accel_pitch, pitch_rate = pitch_step(state.accel_pitch, state.accel_pitch_rate, 0.0, params.pitch_frequency,
-                                             params.pitch_damping, dt)
-        x, z = state.x + vx * dt, state.z + vz * dt
+        vx = vz = 0.0
+        x, z = state.x, state.z
     else:
         heading = math.radians(yaw)
         c, sn = math.cos(heading), math.sin(heading)
@@ -537,7 +580,14 @@ def transition(state: BodyState, control: Control, params: SimParams, world: Wor
     contact = False
     if world.clearance_at(x, z) <= reach(params):
         x, z, yaw, vx, vz, contact = push_out(world, x, z, yaw, vx, vz, params, rotate=not turning)
-    moved = replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held, yaw_rate=yaw_rate,
-                    braking=braking,
-                    accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate, contact=contact)
-    return settle(moved, params, world)
+    moved = settle(replace(state, x=x, z=z, yaw=yaw, vx=vx, vz=vz, turning_in_place=turning, held=held,
+                           yaw_rate=yaw_rate, braking=braking, accel_pitch=accel_pitch, accel_pitch_rate=pitch_rate,
+                           contact=contact), params, world, rocks)
+    if not turning:
+        return moved
+    # Turning in place over uneven ground tilts the body with the ground under its wheels, and the centre of mass,
+    # com_below_origin below the held origin, moves with the whole pitch rate (rimoune, csv rows 387-412: the origin
+    # moves 1 cm in 1.7 s of turning on a wall foot while Speed swings between -0.05 and -0.25 m/s with the pitch).
+    centre = -params.com_below_origin * math.radians(pitch_rate + (moved.terrain_pitch - state.terrain_pitch) / dt)
+    heading = math.radians(moved.yaw)
+    return replace(moved, vx=centre * math.cos(heading), vz=centre * math.sin(heading))
