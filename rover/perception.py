@@ -85,6 +85,33 @@ class _Points:
         obj.__dict__[self._slot] = value
 
 
+class _Mapped:
+    """A flat-index field of :class:`Perception` (nav_cells ... obs_parts): given, or left out to be
+    gathered from the frame's :class:`MappedLattice` when first read (empty without one).
+
+    The map counts a frame's points per cell from the lattice itself (:meth:`MappedLattice.shares`),
+    so driving does not pay for selecting them class by class."""
+
+    def __init__(self, code: int, quarters: bool):
+        self._code, self._quarters = code, quarters
+
+    def __set_name__(self, owner, name: str) -> None:
+        self._slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return None  # the dataclass default: gather on first read
+        value = obj.__dict__[self._slot]
+        if value is None:
+            lattice = obj.lattice
+            value = _empty_cells() if lattice is None else lattice.points(self._code, self._quarters)
+            obj.__dict__[self._slot] = value
+        return value
+
+    def __set__(self, obj, value) -> None:
+        obj.__dict__[self._slot] = value
+
+
 @dataclass
 class Perception:
     """What one frame shows.
@@ -102,16 +129,45 @@ class Perception:
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
-    nav_cells: np.ndarray = field(default_factory=_empty_cells)  # flat world cell (y·size + x) per mapped point
-    obs_cells: np.ndarray = field(default_factory=_empty_cells)
+    nav_cells: np.ndarray = _Mapped(NAVIGABLE, False)  # flat world cell (y·size + x) per mapped point
+    obs_cells: np.ndarray = _Mapped(OBSTACLE, False)
     # flat 0.5 m quarter-cell (y2·2·size + x2) per mapped point, gathered only for mapping.wall_part_share
-    nav_parts: np.ndarray = field(default_factory=_empty_cells)
-    obs_parts: np.ndarray = field(default_factory=_empty_cells)
+    nav_parts: np.ndarray = _Mapped(NAVIGABLE, True)
+    obs_parts: np.ndarray = _Mapped(OBSTACLE, True)
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
     origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
     viewpoint: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was taken
     labels: np.ndarray | None = field(default=None, repr=False)  # (160, 320) uint8 top-down class codes
     grid: "PixelGrid | None" = field(default=None, repr=False)  # the polar coordinates of the labels' pixels
+    # the mapping lattice's classes and places (mapped frames): what the four point arrays are gathered
+    # from when not given, and what the map counts from when none of them was given
+    lattice: "MappedLattice | None" = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self._points_given = any(self.__dict__["_" + name] is not None
+                                 for name in ("nav_cells", "obs_cells", "nav_parts", "obs_parts"))
+
+    def _counted_lattice(self, size: int) -> "MappedLattice | None":
+        """The lattice the map counts from: none when point arrays were given (they are what counts)."""
+        lattice = self.lattice
+        return lattice if lattice is not None and lattice.size == size and not self._points_given else None
+
+    def floor_shares(self, size: int, quarters: bool = False) -> "FloorShares | None":
+        """The cells (``quarters``: 0.5 m quarter-cells) of a ``size`` m map this frame saw, each with
+        the share of its points that were floor; None when it saw none."""
+        lattice = self._counted_lattice(size)
+        if lattice is not None:
+            return lattice.shares(quarters)
+        nav, obs = (self.nav_parts, self.obs_parts) if quarters else (self.nav_cells, self.obs_cells)
+        return FloorShares.of_points(nav, obs, 2 * size if quarters else size)
+
+    def brings_quarters(self, size: int) -> bool:
+        """Whether the frame has quarter-cell points on a ``size`` m map (mapping.wall_part_share on,
+        anything mapped)."""
+        lattice = self._counted_lattice(size)
+        if lattice is not None:
+            return lattice.quarters and lattice.shares(False) is not None
+        return bool(self.nav_parts.size or self.obs_parts.size)
 
     def nav_histogram(self, binner: Callable[..., np.ndarray], args: tuple, length: int) -> np.ndarray:
         """Navigable points per bin, where ``binner(dists, angles, *args)`` gives each point's bin in
@@ -148,6 +204,111 @@ class PixelGrid:
                 self._tables.clear()
             table = self._tables[key] = (pixels, bins[pixels])
         return table
+
+
+@dataclass(frozen=True)
+class FloorShares:
+    """The cells of a grid (row-major, ``width`` columns) that a frame saw, ascending, with their rows,
+    columns and the share of each one's points that were floor."""
+
+    flat: np.ndarray  # int64 row·width + column
+    rows: np.ndarray  # int64
+    cols: np.ndarray  # int64
+    share: np.ndarray  # float64 floor points / points
+
+    @classmethod
+    def of_points(cls, floor: np.ndarray, other: np.ndarray, width: int) -> "FloorShares | None":
+        """From the flat cell of every floor and every other point (None when there are none)."""
+        if not (floor.size or other.size):
+            return None
+        ends = [int(f(points)) for points in (floor, other) if points.size for f in (np.min, np.max)]
+        low, high = min(ends), max(ends) + 1
+        nav = np.bincount(floor - low, minlength=high - low)
+        total = np.bincount(other - low, minlength=high - low)
+        total += nav
+        seen = np.flatnonzero(total > 0)  # on a bool array: some 2.5x faster than on the counts
+        flat = seen + low
+        rows, cols = np.divmod(flat, width)
+        return cls(flat, rows, cols, nav[seen] / total[seen])
+
+    @classmethod
+    def of_grid(cls, floor: np.ndarray, total: np.ndarray, top: int, left: int, width: int) -> "FloorShares | None":
+        """From per-cell counts of floor points and of all points over a window of the grid whose first
+        row and column are ``top`` and ``left`` (None when it holds none)."""
+        seen = np.flatnonzero(total > 0)
+        if not seen.size:
+            return None
+        rows, cols = np.divmod(seen, total.shape[1])
+        rows += top
+        cols += left
+        flat = rows * width
+        flat += cols
+        return cls(flat, rows, cols, np.take(floor, seen) / np.take(total, seen))
+
+
+class MappedLattice:
+    """A mapped frame's lattice points: their class codes and where they lie on the world's 0.5 m
+    quarter-cell grid (``x2``, ``y2``: 2·(world + 1 m) truncated, which is the quarter's column and
+    row + 2 for any point above -1 m). Cells and quarters are counted from these once, over the
+    window the points span, instead of being selected class by class."""
+
+    def __init__(self, classes: np.ndarray, x2: np.ndarray, y2: np.ndarray, size: int, quarters: bool):
+        self.classes, self.x2, self.y2 = classes, x2, y2
+        self.size = size  # [m] the map's side
+        self.quarters = quarters  # whether the quarters are gathered (mapping.wall_part_share on)
+        # the on-map window's floor and all points per quarter, its first quarter row and column (None: no
+        # points on the map), counted when first asked for; and the shares asked for, per ``quarters``
+        self._window: tuple[np.ndarray, np.ndarray, int, int] | None | bool = False
+        self._shares: dict[bool, FloorShares | None] = {}
+
+    def points(self, code: int, quarters: bool) -> np.ndarray:
+        """The flat cell (``quarters``: quarter-cell) of every point of class ``code`` on the map."""
+        if quarters and not self.quarters:
+            return _empty_cells()
+        size = self.size
+        x, y = self.x2 >> 1, self.y2 >> 1  # the cell's column and row + 1 (floor of a half)
+        chosen = self.classes == code
+        chosen &= ((x - 1).astype(np.uint64) < size) & ((y - 1).astype(np.uint64) < size)
+        flat = self.y2 * (2 * size) + self.x2 - (4 * size + 2) if quarters else y * size + x - (size + 1)
+        return flat[chosen]
+
+    def shares(self, quarters: bool) -> FloorShares | None:
+        """:meth:`FloorShares.of_points` of the floor and obstacle points' cells (or quarters), counted
+        at once: one count per (quarter, class) over the window, quarters summed into cells."""
+        if quarters in self._shares:
+            return self._shares[quarters]
+        if self._window is False:
+            self._window = self._count()
+        shares = None
+        if self._window is not None and (self.quarters or not quarters):
+            floor, total, top, left = self._window
+            if quarters:
+                shares = FloorShares.of_grid(floor, total, top, left, 2 * self.size)
+            else:  # whole cells: the window's 2x2 quarters summed
+                floor, total = ((q[0::2, 0::2] + q[0::2, 1::2]) + (q[1::2, 0::2] + q[1::2, 1::2]) for q in (floor, total))
+                shares = FloorShares.of_grid(floor, total, top // 2, left // 2, self.size)
+        self._shares[quarters] = shares
+        return shares
+
+    def _count(self) -> tuple[np.ndarray, np.ndarray, int, int] | None:
+        x2, y2, size = self.x2, self.y2, self.size
+        left, top = int(x2.min()) & ~1, int(y2.min()) & ~1  # the window, in whole cells
+        width, height = (int(x2.max()) | 1) + 1 - left, (int(y2.max()) | 1) + 1 - top
+        key = y2 * width
+        key += x2
+        key -= top * width + left
+        key <<= 2
+        key += self.classes  # 4 codes per quarter (code 4 lands in the next one's unused 0)
+        cells = 4 * width * height
+        counts = np.bincount(key, minlength=cells + 1)[:cells].reshape(height, width, 4)
+        # the part on the map: quarter columns and rows x2 - 2, y2 - 2 within 0..2·size
+        r0, r1 = max(2 - top, 0), min(2 * size + 2 - top, height)
+        c0, c1 = max(2 - left, 0), min(2 * size + 2 - left, width)
+        if r0 >= r1 or c0 >= c1:
+            return None
+        counts = counts[r0:r1, c0:c1]
+        floor = counts[..., NAVIGABLE]
+        return floor, floor + counts[..., OBSTACLE], top - 2 + r0, left - 2 + c0  # even: whole cells
 
 
 def color_thresh(image: np.ndarray, low, high) -> np.ndarray:
@@ -321,8 +482,8 @@ class Perceiver:
         self.config = config
         mapping = mapping or MappingConfig()
         self.world_size = mapping.world_size
-        # With mapping.wall_part_share the points are placed in 0.5 m units: truncated they give the
-        # quarter-cells, and halved by a shift the cells (doubling a float is exact: the same cells).
+        # The lattice points are placed in 0.5 m units: truncated they give the quarter-cells (used with
+        # mapping.wall_part_share), and halved by a shift the cells (doubling a float is exact: the same cells).
         self._parts = mapping.wall_part_share > 0
         self._terrain = (np.array(config.terrain_low, np.uint8), np.array(config.terrain_high, np.uint8))
         self._shade = (np.array(config.shade_low, np.uint8), self._terrain[1])
@@ -349,10 +510,7 @@ class Perceiver:
         lattice[::stride, ::stride] = True
         self._lattice = np.flatnonzero(lattice & (dists <= config.map_range))
         self._lattice_points = (forward + 1j * left).ravel()[self._lattice].astype(np.complex64)
-        if self._parts:
-            self._lattice_points *= np.complex64(2.0)
-        # Beyond this distance from every map edge [m], every lattice point lies on the map.
-        self._inland = config.map_range + 1.0
+        self._lattice_points *= np.complex64(2.0)
         near = max(float(forward.min()), config.camera_forward + 0.05)
         # The top-down view's ground corners (forward, left) [m], in order around the quadrilateral.
         far, left_edge, right_edge = float(forward.max()), float(left.max()), float(left.min())
@@ -444,51 +602,23 @@ class Perceiver:
         if tilt <= cfg.max_tilt:
             perception.mapped = True
             perception.origin = (pose.x, pose.y)
-            classes = flat.take(self._lattice)
-            cells, parts, on_map = self._world_cells(pose)
-            navigable, obstacle = classes == NAVIGABLE, classes == OBSTACLE
-            if on_map is not None:
-                navigable &= on_map
-                obstacle &= on_map
-            perception.nav_cells = cells[navigable]
-            perception.obs_cells = cells[obstacle]
-            if parts is not None:
-                perception.nav_parts, perception.obs_parts = parts[navigable], parts[obstacle]
+            perception.lattice = MappedLattice(flat.take(self._lattice), *self._lattice_places(pose),
+                                               self.world_size, self._parts)
         if cv2.countNonZero(rock) >= cfg.rock_min_pixels:
             self._locate_rocks(rock, terrain, first_row, to_ground, pose, perception)
         return perception
 
-    def _world_cells(self, pose: Pose) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """(flat world cell y·size + x of every lattice point, their flat 0.5 m quarter-cells on the
-        (2·size)² grid or None when mapping.wall_part_share is off, which of them lie on the map; None
-        when all do, as for any rover more than map_range + 1 m inside the map).
+    def _lattice_places(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """(x2, y2) of every lattice point, as :class:`MappedLattice` takes them: 2·(world + 1 m) truncated.
 
-        :func:`rover_to_world` as one complex multiply-add, 1 m added so that truncation is floor()
-        for anything above -1 m (and lands at most at -1 below: off-map either way). All lattice
-        points, in view or not: selecting the ~60% in view first costs more than it saves.
+        :func:`rover_to_world` as one complex multiply-add (in 0.5 m units), 1 m added so that
+        truncation is floor() for anything above -1 m (and lands at most at -1 below: off-map either
+        way). All lattice points, in view or not: selecting the ~60% in view first costs more than it saves.
         """
         yaw = math.radians(pose.yaw)
         world = self._lattice_points * np.complex64(complex(math.cos(yaw), math.sin(yaw)))
-        size, parts = self.world_size, None
-        if self._parts:  # 2·(world + 1 m) truncated is floor(2·world) + 2 on the map
-            world += np.complex64(complex(2.0 * (pose.x + 1.0), 2.0 * (pose.y + 1.0)))
-            xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
-            parts = yi * (2 * size)
-            parts += xi
-            parts -= 4 * size + 2
-            xi >>= 1  # floor(x2 / 2): the cell holding the quarter (off-map points stay off-map)
-            yi >>= 1
-        else:
-            world += np.complex64(complex(pose.x + 1.0, pose.y + 1.0))
-            xi, yi = world.real.astype(np.int64), world.imag.astype(np.int64)
-        cells = yi * size
-        cells += xi
-        cells -= size + 1
-        if self._inland <= min(pose.x, pose.y) and max(pose.x, pose.y) <= size - self._inland:
-            return cells, parts, None
-        xi -= 1
-        yi -= 1
-        return cells, parts, (xi.astype(np.uint64) < size) & (yi.astype(np.uint64) < size)
+        world += np.complex64(complex(2.0 * (pose.x + 1.0), 2.0 * (pose.y + 1.0)))
+        return world.real.astype(np.int64), world.imag.astype(np.int64)
 
     def _locate_rocks(self, rock: np.ndarray, terrain: np.ndarray, first_row: int, to_ground: np.ndarray,
                       pose: Pose, perception: Perception) -> None:
@@ -578,6 +708,10 @@ class LocatedRock:
                 self.baseline = max(self.baseline, math.dist(viewpoint, self.first_view))
 
 
+# [cells] the narrowest window WorldMap.add redraws (OpenCV reads an array of up to 4 values as a scalar)
+_MIN_WINDOW = 8
+
+
 class WorldMap:
     """Per-cell evidence of navigable ground, obstacles and rocks on the 1 m world grid.
 
@@ -620,9 +754,6 @@ class WorldMap:
         # then a quarter's navigable and obstacle.
         self._vote_planes = np.array([[2 * cells], [5 * cells], [0], [3 * cells]], np.int64)
         self._part_offsets = np.array([[10 * cells], [6 * cells]], np.int64)
-        if parts:  # [m] world x and y of every flat quarter-cell's centre: two takes instead of a divmod
-            dy, dx = np.divmod(np.arange(4 * cells), 2 * size)
-            self._quarter_centres = (dx * 0.5 + 0.25, dy * 0.5 + 0.25)
         self._law: tuple[MappingConfig, np.ndarray, np.ndarray] | None = None  # _vote_law()'s cache
         self._image = np.zeros((size, size, 3), np.uint8)
         self._navigable = np.zeros((size, size), np.uint8)
@@ -652,11 +783,11 @@ class WorldMap:
 
     def add(self, perception: Perception) -> None:
         """Accumulate one frame's evidence and merge its rock sightings."""
-        shares = _floor_shares(perception.nav_cells, perception.obs_cells)
-        if shares is not None:
-            cells, share, low, high = shares
+        seen = perception.floor_shares(self.size)
+        if seen is not None:
+            cells, share = seen.flat, seen.share
             falloff, weights = self._vote_law()
-            distance = self._distance(cells, perception.origin)
+            distance = self._distance(seen, perception.origin)
             # Per evidence set, vote = exp(-distance / scale) (1 without an origin): navigable gets
             # vote·share and obstacle weight·vote·(1 - share); all four planes in one scatter.
             votes = np.empty((4, cells.size))
@@ -667,26 +798,29 @@ class WorldMap:
             np.multiply(votes[:2], weights, out=votes[2:])
             votes[2:] *= 1.0 - share
             votes[:2] *= share
-            rows = slice(low // self.size, (high - 1) // self.size + 1)
+            # the window of cells the frame votes in, at least _MIN_WINDOW wide: the image is redrawn there only
+            rows = slice(int(seen.rows[0]), int(seen.rows[-1]) + 1)
+            left = max(min(int(seen.cols.min()), self.size - _MIN_WINDOW), 0)
+            cols = slice(left, max(int(seen.cols.max()) + 1, left + _MIN_WINDOW))
             index, votes = (cells + self._vote_planes).reshape(-1), votes.reshape(-1)
             parts_voted = self._part_vote_due(perception)
             if parts_voted:  # the quarters' votes join the same scatter
-                index, votes = self._with_part_votes(perception, rows, falloff[0, 0], index, votes)
-            band = self._planes[2, rows]
-            before = cv2.countNonZero(band) if self._ground_cells is not None else 0
+                index, votes = self._with_part_votes(perception, falloff[0, 0], index, votes)
+            window = self._planes[2, rows, cols]
+            before = cv2.countNonZero(window) if self._ground_cells is not None else 0
             self._store[index] += votes
             if self._ground_cells is not None:
-                self._ground_cells += cv2.countNonZero(band) - before
+                self._ground_cells += cv2.countNonZero(window) - before
             if parts_voted:
-                self._walled_cells[rows] = self._walled(rows)
-            self._draw(rows, rocks=False)
+                self._walled_cells[rows, cols] = self._walled(rows, cols)
+            self._draw(rows, cols, rocks=False)
         for x, y in perception.rocks_world:
             self.add_rock(x, y, perception.viewpoint)
 
     def _part_vote_due(self, perception: Perception) -> bool:
         """Whether this frame's quarters vote: with wall_part_share on, every wall_part_every-th frame
         that brings any (counted per map, so a fresh map starts afresh)."""
-        if self._part_planes is None or not (perception.nav_parts.size or perception.obs_parts.size):
+        if self._part_planes is None or not perception.brings_quarters(self.size):
             return False
         self._part_frames += 1
         return (self._part_frames - 1) % self.mapping.wall_part_every == 0
@@ -700,29 +834,31 @@ class WorldMap:
             self._law = (m, np.array(falloff), np.array([[m.obstacle_weight], [m.drive_obstacle_weight]]))
         return self._law[1], self._law[2]
 
-    def _distance(self, cells: np.ndarray, origin: tuple[float, float] | None) -> np.ndarray | None:
-        """[m] from the rover to each flat cell's centre (None without an origin): a vote weighs
+    @staticmethod
+    def _distance(seen: FloorShares, origin: tuple[float, float] | None) -> np.ndarray | None:
+        """[m] from the rover to each seen cell's centre (None without an origin): a vote weighs
         exp(-distance / vote_range)."""
         if origin is None:
             return None
-        dy, dx = np.divmod(cells, self.size)
-        return np.hypot(dx + (0.5 - origin[0]), dy + (0.5 - origin[1]))
+        return np.hypot(seen.cols + (0.5 - origin[0]), seen.rows + (0.5 - origin[1]))
 
-    def _with_part_votes(self, perception: Perception, rows: slice, falloff: float, index: np.ndarray,
+    def _with_part_votes(self, perception: Perception, falloff: float, index: np.ndarray,
                          votes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cells' flat store indices and votes followed by the quarters': a quarter's navigable
-        evidence gets vote·share and its obstacle evidence vote·(1 - share), faded as the cells' votes.
-        Counted over the quarter rows of the cells' rows (a point's quarter lies in its cell)."""
-        width = 4 * self.size  # a cell row's two quarter rows
-        shares = _floor_shares(perception.nav_parts, perception.obs_parts, (rows.start * width, rows.stop * width))
-        if shares is None:
+        evidence gets vote·share and its obstacle evidence vote·(1 - share), faded as the cells' votes
+        (a point's quarter lies in its cell, so in the cells' rows)."""
+        seen = perception.floor_shares(self.size, quarters=True)
+        if seen is None:
             return index, votes
-        parts, share, _, _ = shares
+        parts, share = seen.flat, seen.share
         fade = np.empty((2, parts.size))
         if perception.origin is None:
             fade[0] = 1.0
         else:
-            dx, dy = (centres.take(parts) - at for centres, at in zip(self._quarter_centres, perception.origin))
+            dx, dy = (lines * 0.5 for lines in (seen.cols, seen.rows))  # [m] the quarters' centres
+            for centres, at in ((dx, perception.origin[0]), (dy, perception.origin[1])):
+                centres += 0.25
+                centres -= at
             dx *= dx
             dy *= dy
             dx += dy
@@ -742,11 +878,11 @@ class WorldMap:
         view.flags.writeable = False
         return view
 
-    def _walled(self, rows: slice) -> np.ndarray:
-        """0/255 uint8 per cell of the rows: a quarter of it has a floor share below wall_part_share
+    def _walled(self, rows: slice, cols: slice) -> np.ndarray:
+        """0/255 uint8 per cell of the window: a quarter of it has a floor share below wall_part_share
         (with that rule on)."""
         share = self.mapping.wall_part_share
-        obs, nav = (plane[2 * rows.start:2 * rows.stop] for plane in self._part_planes)
+        obs, nav = (plane[2 * rows.start:2 * rows.stop, 2 * cols.start:2 * cols.stop] for plane in self._part_planes)
         # floor share < s  <=>  nav·(1 - s) < s·obs; never true of an unseen quarter
         walled = cv2.compare(cv2.multiply(obs, share / (1.0 - share)), nav, cv2.CMP_GT)
         # Any of a cell's 2x2 quarters: the larger of its two rows, then a pair of bytes read as one.
@@ -844,45 +980,22 @@ class WorldMap:
         image.flags.writeable = navigable.flags.writeable = False
         return image, navigable
 
-    def _draw(self, rows: slice, *, rocks: bool = True) -> None:
-        """Redraw a band of the image's rows from their evidence (a frame votes within one; OpenCV
-        on the band costs less than numpy's fancy indexing of the frame's few hundred cells).
+    def _draw(self, rows: slice, cols: slice = slice(None), *, rocks: bool = True) -> None:
+        """Redraw a window of the image from its evidence (a frame votes within one; OpenCV on the
+        window costs less than numpy's fancy indexing of the frame's few hundred cells).
         ``rocks=False`` leaves the rock channel, which only :meth:`add_rock` changes."""
-        obs, rock, nav = (plane[rows] for plane in self._planes)
-        image = self._image[rows]
+        obs, rock, nav = (plane[rows, cols] for plane in self._planes)
+        image = self._image[rows, cols]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere
         if self._walled_cells is not None:
-            nav_wins = cv2.subtract(nav_wins, self._walled_cells[rows])  # 0/255 masks: nav_wins and not walled
+            nav_wins = cv2.subtract(nav_wins, self._walled_cells[rows, cols])  # 0/255 masks: nav_wins and not walled
         image[..., 0] = cv2.subtract(_scaled(obs, MAP_FULL_VOTES[0]), nav_wins)  # 0 where nav_wins is 255
         navigable = cv2.bitwise_and(_scaled(nav, MAP_FULL_VOTES[2]),
                                     cv2.bitwise_and(nav_wins, cv2.compare(nav, 0.0, cv2.CMP_GT)))
         image[..., 2] = navigable
-        self._navigable[rows] = navigable
+        self._navigable[rows, cols] = navigable
         if rocks:
             image[..., 1] = cv2.bitwise_and(_scaled(rock, MAP_FULL_VOTES[1]), cv2.compare(rock, 0.0, cv2.CMP_GT))
-
-
-def _floor_shares(nav_cells: np.ndarray, obs_cells: np.ndarray,
-                  span: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, int, int] | None:
-    """(the flat cells a frame saw, the share of each one's points that were floor, the span low..high
-    of cells counted: ``span`` when known to hold them all) or None when it saw none; counted within
-    that span, not the whole map."""
-    if not (nav_cells.size or obs_cells.size):
-        return None
-    if span is not None:
-        low, high = span
-    elif not obs_cells.size:
-        low, high = int(nav_cells.min()), int(nav_cells.max()) + 1
-    elif not nav_cells.size:
-        low, high = int(obs_cells.min()), int(obs_cells.max()) + 1
-    else:
-        low = int(min(nav_cells.min(), obs_cells.min()))
-        high = int(max(nav_cells.max(), obs_cells.max())) + 1
-    nav = np.bincount(nav_cells - low, minlength=high - low)
-    total = np.bincount(obs_cells - low, minlength=high - low)
-    total += nav
-    seen = np.flatnonzero(total > 0)  # on a bool array: some 2.5x faster than on the counts
-    return seen + low, nav[seen] / total[seen], low, high
 
 
 def _scaled(votes: np.ndarray, full: float) -> np.ndarray:
