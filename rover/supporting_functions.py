@@ -15,6 +15,7 @@ Images are uint8 RGB throughout (OpenCV 5's putText refuses float images).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -142,6 +143,18 @@ _SOF0, _SOS, _RST0, _DRI = 0xC0, 0xDA, 0xD0, b"\xff\xdd"  # JPEG markers (the by
 _MCU_ROWS = 16  # [px] an MCU row at 4:2:0
 
 
+class _ScanMarkers(dict):
+    """strips -> the markers after each strip's data in one scan: restarts RST0..RST7 in turn, then the
+    end of the image."""
+
+    def __missing__(self, strips: int) -> tuple[bytes, ...]:
+        markers = self[strips] = (*(bytes((0xFF, _RST0 + k % 8)) for k in range(strips - 1)), b"\xff\xd9")
+        return markers
+
+
+_SCAN_MARKERS = _ScanMarkers()
+
+
 def _jpeg_layout(jpeg: bytes) -> tuple[int, int, int]:
     """(offset of the SOF0 segment, of the SOS segment, of the SOS segment's end) of a baseline JPEG as
     simplejpeg writes it: marker segments, then one scan; ValueError when it is not laid out so."""
@@ -196,11 +209,9 @@ class StripJpegEncoder:
             if header is None or not strip.startswith(header):  # not the layout the splice relies on
                 return self._encode_whole(rgb)
             self._segments[k] = strip[len(header):-2]  # between the headers and the end-of-image marker
-        parts = [self._header, self._segments[0]]
-        for k, segment in enumerate(self._segments[1:]):
-            parts += (bytes((0xFF, _RST0 + k % 8)), segment)
-        parts.append(b"\xff\xd9")
-        return pybase64.b64encode_as_string(b"".join(parts))
+        markers = _SCAN_MARKERS[len(self._segments)]
+        return pybase64.b64encode_as_string(self._header + b"".join(itertools.chain.from_iterable(
+            zip(self._segments, markers))))
 
     def _encode_whole(self, rgb: np.ndarray) -> str:
         """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next
@@ -342,11 +353,8 @@ class InsetRenderer:
             return self._map_encoder.encode(plot, changed=[True] * -(-len(plot) // _MCU_ROWS))
         last_map, last_lines, _, plot = drawn
         size = len(plot)
-        # Where the map changed, per strip of the inset: strip k shows the map's rows from size - 16·(k + 1)
-        # to size - 16·k (north up); compared in 8-byte words when its rows are made of them.
-        word = np.uint64 if worldmap_image[0].nbytes % 8 == 0 else np.uint8
-        row_words = worldmap_image[0].nbytes // np.dtype(word).itemsize
-        starts = np.maximum(size - _MCU_ROWS * np.arange(-(-size // _MCU_ROWS), 0, -1), 0) * row_words
+        # Where the map changed, per strip of the inset (the map rows each one shows: _strip_starts).
+        word, starts = _strip_starts(size, worldmap_image[0].nbytes)
         changed = np.logical_or.reduceat(np.not_equal(worldmap_image.reshape(-1).view(word),
                                                       last_map.reshape(-1).view(word)), starts)[::-1].tolist()
         for i, (text, last) in enumerate(itertools.zip_longest(lines, last_lines)):
@@ -408,6 +416,18 @@ class InsetRenderer:
         lines = _text_lines(mission_time, self.metrics(worldmap_image, navigable), located, collected)
         return (self._map_inset(worldmap_image, lines, _squares(samples, located_mask)),
                 encode_jpeg_b64(inset_image2(vision_image)))
+
+
+@functools.lru_cache(maxsize=8)
+def _strip_starts(size: int, row_bytes: int) -> tuple[type, np.ndarray]:
+    """(the word a map image of ``size`` rows of ``row_bytes`` is compared in: 8 bytes when its rows are
+    made of them, the first word of the map rows each strip of the inset shows): strip k shows the
+    map's rows from size - 16·(k + 1) to size - 16·k (north up), listed last strip first."""
+    word = np.uint64 if row_bytes % 8 == 0 else np.uint8
+    row_words = row_bytes // np.dtype(word).itemsize
+    starts = np.maximum(size - _MCU_ROWS * np.arange(-(-size // _MCU_ROWS), 0, -1), 0) * row_words
+    starts.flags.writeable = False  # shared by every call
+    return word, starts
 
 
 def _text_lines(mission_time: float, metrics: MapMetrics | None, located: int, collected: int) -> list[str]:
