@@ -144,8 +144,9 @@ class Perception:
     lattice: "MappedLattice | None" = field(default=None, repr=False)
 
     def __post_init__(self):
-        self._points_given = any(self.__dict__["_" + name] is not None
-                                 for name in ("nav_cells", "obs_cells", "nav_parts", "obs_parts"))
+        slots = self.__dict__
+        self._points_given = not (slots["_nav_cells"] is slots["_obs_cells"] is slots["_nav_parts"]
+                                  is slots["_obs_parts"] is None)
 
     def _counted_lattice(self, size: int) -> "MappedLattice | None":
         """The lattice the map counts from: none when point arrays were given (they are what counts)."""
@@ -235,7 +236,7 @@ class FloorShares:
     def of_grid(cls, floor: np.ndarray, total: np.ndarray, top: int, left: int, width: int) -> "FloorShares | None":
         """From per-cell counts of floor points and of all points over a window of the grid whose first
         row and column are ``top`` and ``left`` (None when it holds none)."""
-        seen = np.flatnonzero(total > 0)
+        seen = total.ravel().nonzero()[0]
         if not seen.size:
             return None
         rows, cols = np.divmod(seen, total.shape[1])
@@ -256,9 +257,8 @@ class MappedLattice:
         self.classes, self.x2, self.y2 = classes, x2, y2
         self.size = size  # [m] the map's side
         self.quarters = quarters  # whether the quarters are gathered (mapping.wall_part_share on)
-        # the on-map window's floor and all points per quarter, its first quarter row and column (None: no
-        # points on the map), counted when first asked for; and the shares asked for, per ``quarters``
-        self._window: tuple[np.ndarray, np.ndarray, int, int] | None | bool = False
+        # _count(), counted when first asked for (False: not yet); and the shares asked for, per ``quarters``
+        self._window: tuple[np.ndarray, int, int] | None | bool = False
         self._shares: dict[bool, FloorShares | None] = {}
 
     def points(self, code: int, quarters: bool) -> np.ndarray:
@@ -281,16 +281,19 @@ class MappedLattice:
             self._window = self._count()
         shares = None
         if self._window is not None and (self.quarters or not quarters):
-            floor, total, top, left = self._window
-            if quarters:
-                shares = FloorShares.of_grid(floor, total, top, left, 2 * self.size)
-            else:  # whole cells: the window's 2x2 quarters summed
-                floor, total = ((q[0::2, 0::2] + q[0::2, 1::2]) + (q[1::2, 0::2] + q[1::2, 1::2]) for q in (floor, total))
-                shares = FloorShares.of_grid(floor, total, top // 2, left // 2, self.size)
+            counts, top, left = self._window
+            width = 2 * self.size
+            if not quarters:  # whole cells: the window's 2x2 quarters summed
+                counts = (counts[0::2, 0::2] + counts[0::2, 1::2]) + (counts[1::2, 0::2] + counts[1::2, 1::2])
+                top, left, width = top // 2, left // 2, self.size
+            floor = counts[..., NAVIGABLE]
+            shares = FloorShares.of_grid(floor, floor + counts[..., OBSTACLE], top, left, width)
         self._shares[quarters] = shares
         return shares
 
-    def _count(self) -> tuple[np.ndarray, np.ndarray, int, int] | None:
+    def _count(self) -> tuple[np.ndarray, int, int] | None:
+        """(points per quarter and class code over the on-map window the points span, its first quarter
+        row and column) or None when no point lies on the map."""
         x2, y2, size = self.x2, self.y2, self.size
         left, top = int(x2.min()) & ~1, int(y2.min()) & ~1  # the window, in whole cells
         width, height = (int(x2.max()) | 1) + 1 - left, (int(y2.max()) | 1) + 1 - top
@@ -306,9 +309,7 @@ class MappedLattice:
         c0, c1 = max(2 - left, 0), min(2 * size + 2 - left, width)
         if r0 >= r1 or c0 >= c1:
             return None
-        counts = counts[r0:r1, c0:c1]
-        floor = counts[..., NAVIGABLE]
-        return floor, floor + counts[..., OBSTACLE], top - 2 + r0, left - 2 + c0  # even: whole cells
+        return counts[r0:r1, c0:c1], top - 2 + r0, left - 2 + c0  # even: whole cells
 
 
 def color_thresh(image: np.ndarray, low, high) -> np.ndarray:
@@ -587,11 +588,12 @@ class Perceiver:
         ground = image[first_row:]  # rows above never reach the top-down view
         terrain = self.terrain_mask(image, first_row)
         rock = cv2.inRange(ground, *self._rock)
-        # Labels 1 + 2·terrain + rock (masks are 0/255, so their bits 2 and 1): 1 obstacle, 2 rock,
-        # 3 navigable (4, both, cannot happen with terrain's bright blue and rock's dark blue); 0 =
-        # outside the view. Integer ops: cheaper than one addWeighted's float arithmetic.
+        # Labels 1 + 2·terrain/255 + rock/255 (masks are 0/255): 1 obstacle, 2 rock, 3 navigable (4, both,
+        # cannot happen with terrain's bright blue and rock's dark blue); 0 = outside the view. One
+        # addWeighted, exact (its float error is some 1e-7 before rounding): a frame's every distinct
+        # OpenCV call costs microseconds on the caches another program left, more than its arithmetic.
         labels_image = np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH), np.uint8)
-        cv2.add(cv2.add(cv2.bitwise_and(terrain, 2), cv2.bitwise_and(rock, 1)), 1, dst=labels_image[first_row:])
+        cv2.addWeighted(terrain, 2.0 / 255.0, rock, 1.0 / 255.0, 1.0, dst=labels_image[first_row:])
         labels = cv2.warpPerspective(labels_image, td_to_image, (TOP_DOWN_WIDTH, TOP_DOWN_HEIGHT),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderValue=0)
         flat = labels.ravel()
