@@ -148,7 +148,8 @@ class Controller:
         worldmap_image, navigable = state.worldmap.image_with_navigable()
         inset1, inset2 = self.insets.render(
             worldmap_image, perception.vision_image, mission_time=now, detections=state.rocks_located,
-            samples=state.sample_positions, collected=state.samples_collected, navigable=navigable)
+            samples=state.sample_positions, collected=state.samples_collected, navigable=navigable,
+            changed_rows=state.worldmap.changed_rows())
         return encode_command(command, inset1, inset2, culture=telemetry.culture)
 
 

@@ -763,6 +763,7 @@ class WorldMap:
         self._walled_cells = np.zeros((size, size), np.uint8) if parts else None
         self._part_frames = 0  # frames that brought quarters: every wall_part_every-th of them votes
         self._redraw_all = False
+        self._changed_rows = (0, size)  # changed_rows(): rows redrawn since it was last asked for
         self._ground_cells: int | None = 0  # ground_cells(), kept up to date by add(); None: count anew
         self.rocks: list[LocatedRock] = []
         self._located: list[LocatedRock] | None = None  # located_rocks(), until the next sighting
@@ -982,10 +983,22 @@ class WorldMap:
         image.flags.writeable = navigable.flags.writeable = False
         return image, navigable
 
+    def changed_rows(self) -> tuple[int, int]:
+        """Rows low..high of :meth:`image_with_navigable`'s image outside which it is the same as when
+        this was last asked for (all of them the first time): the rows redrawn in between. For one
+        reader (the controller's insets): asking starts the next interval."""
+        if self._redraw_all:
+            self._redraw_all = False
+            self._draw(slice(0, self.size))
+        rows, self._changed_rows = self._changed_rows, (self.size, 0)
+        return rows
+
     def _draw(self, rows: slice, cols: slice = slice(None), *, rocks: bool = True) -> None:
         """Redraw a window of the image from its evidence (a frame votes within one; OpenCV on the
         window costs less than numpy's fancy indexing of the frame's few hundred cells).
         ``rocks=False`` leaves the rock channel, which only :meth:`add_rock` changes."""
+        low, high = self._changed_rows
+        self._changed_rows = (min(low, rows.start), max(high, rows.stop))
         obs, rock, nav = (plane[rows, cols] for plane in self._planes)
         image = self._image[rows, cols]
         nav_wins = cv2.compare(nav, obs, cv2.CMP_GE)  # evidence is never NaN: obstacle wins elsewhere

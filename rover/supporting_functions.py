@@ -341,9 +341,11 @@ class InsetRenderer:
                 strip = plot[low:high, :mask.shape[1]]
                 np.bitwise_or(strip, mask[low - _LINE_HEIGHT * i:high - _LINE_HEIGHT * i], out=strip)
 
-    def _map_inset(self, worldmap_image: np.ndarray, lines: list[str], squares: list[tuple[int, int]]) -> str:
+    def _map_inset(self, worldmap_image: np.ndarray, lines: list[str], squares: list[tuple[int, int]],
+                   changed_rows: tuple[int, int] | None = None) -> str:
         """The map inset as base64 JPEG, redrawn and re-encoded only in the strips where the map, a text
-        line or a square changed since the last one (the inset :meth:`inset1` draws, to the bit)."""
+        line or a square changed since the last one (the inset :meth:`inset1` draws, to the bit); the map
+        is compared within ``changed_rows`` only when they are given (see :meth:`render`)."""
         drawn = self._drawn
         if (drawn is None or drawn[0].shape != worldmap_image.shape or worldmap_image.dtype != np.uint8
                 or drawn[2] != squares):
@@ -355,8 +357,17 @@ class InsetRenderer:
         size = len(plot)
         # Where the map changed, per strip of the inset (the map rows each one shows: _strip_starts).
         word, starts = _strip_starts(size, worldmap_image[0].nbytes)
-        changed = np.logical_or.reduceat(np.not_equal(worldmap_image.reshape(-1).view(word),
-                                                      last_map.reshape(-1).view(word)), starts)[::-1].tolist()
+        if changed_rows is None:
+            changed = np.logical_or.reduceat(np.not_equal(worldmap_image.reshape(-1).view(word),
+                                                          last_map.reshape(-1).view(word)), starts)[::-1].tolist()
+        else:  # the same, from the given rows' comparison
+            changed = [False] * len(starts)
+            low, high = max(changed_rows[0], 0), min(changed_rows[1], size)
+            if low < high:
+                rows = np.not_equal(worldmap_image[low:high].reshape(high - low, -1).view(word),
+                                    last_map[low:high].reshape(high - low, -1).view(word)).any(axis=1)
+                for row in (np.flatnonzero(rows) + low).tolist():
+                    changed[(size - 1 - row) // _MCU_ROWS] = True
         for i, (text, last) in enumerate(itertools.zip_longest(lines, last_lines)):
             if text != last:  # the strips under either line's drawn rows
                 for line in (text, last):
@@ -406,15 +417,18 @@ class InsetRenderer:
 
     def render(self, worldmap_image: np.ndarray, vision_image: np.ndarray, *, mission_time: float = 0.0,
                detections: Iterable[tuple[float, float]] = (), samples: Sequence[tuple[float, float]] = (),
-               collected: int = 0, navigable: np.ndarray | None = None) -> tuple[str, str]:
+               collected: int = 0, navigable: np.ndarray | None = None,
+               changed_rows: tuple[int, int] | None = None) -> tuple[str, str]:
         """The two insets as base64 JPEG: the annotated world map and the vision image.
 
         ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
         fidelity and mapped are shown only with a ground truth; ``navigable`` as for :meth:`metrics`.
+        ``changed_rows``, if given, are the rows low..high of the map outside which it is the same as at
+        the last render (:meth:`rover.perception.WorldMap.changed_rows`; trusted): only they are compared.
         """
         located, located_mask = self._located_samples(tuple(detections), tuple(samples))
         lines = _text_lines(mission_time, self.metrics(worldmap_image, navigable), located, collected)
-        return (self._map_inset(worldmap_image, lines, _squares(samples, located_mask)),
+        return (self._map_inset(worldmap_image, lines, _squares(samples, located_mask), changed_rows),
                 encode_jpeg_b64(inset_image2(vision_image)))
 
 

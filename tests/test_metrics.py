@@ -117,25 +117,37 @@ def test_strip_encoder_gives_encode_jpeg_b64s_pictures_on_a_drive(dataset_dir, g
 def test_render_redraws_the_map_inset_where_it_changed_as_inset1_draws_it(dataset_dir, ground_truth_path):
     """render() keeps its map inset and redraws only the strips where the map, a text line or a located
     sample changed: on 60 real frames (the clock, the metrics, a sample located on frame 20 and lost on
-    frame 40, a mapping band a frame) its pixels are inset1's whole picture, and most frames are spliced."""
+    frame 40, a mapping band a frame) its pixels are inset1's whole picture, and most frames are spliced.
+    Given the map's changed rows (a rock sighting on frame 30, the evidence written on frame 45 among
+    them), it compares only those and gives the same bytes."""
     config = Config()
     perceiver, world = Perceiver(config.perception, config.mapping), WorldMap(200, config.mapping)
     truth = load_ground_truth(ground_truth_path)
     renderer, fresh = InsetRenderer(truth, prerender_metrics=True), InsetRenderer(truth)
+    hinted, narrow = InsetRenderer(truth, prerender_metrics=True), 0
     samples, spliced = ((100.2, 90.7), (190.5, 10.5), (3.0, 100.0)), 0  # the second far from any change
     for i, frame in enumerate(read_recording(dataset_dir).frames[100:160]):
         image = cv2.cvtColor(cv2.imread(str(frame.image_path)), cv2.COLOR_BGR2RGB)
         world.add(perceiver.perceive(image, Pose(frame.x, frame.y, frame.yaw, frame.pitch, frame.roll)))
+        if i == 30:
+            world.add_rock(20.5, 180.5)
+        if i == 45:
+            world.evidence[190, 10, 2] += 30.0
         map_image, navigable = world.image_with_navigable()
         detections = [(101.0, 91.0), (191.0, 11.0)] if 20 <= i < 40 else []
         got, _ = renderer.render(map_image, np.zeros((160, 320, 3), np.uint8), mission_time=0.04 * i,
                                  detections=detections, samples=samples, collected=i // 30, navigable=navigable)
+        hint = world.changed_rows()
+        narrow += hint[1] - hint[0] < 50
+        assert hinted.render(map_image, np.zeros((160, 320, 3), np.uint8), mission_time=0.04 * i,
+                             detections=detections, samples=samples, collected=i // 30, navigable=navigable,
+                             changed_rows=hint)[0] == got, i
         located, mask = fresh._located_samples(tuple(detections), samples)
         want = fresh.inset1(map_image, mission_time=0.04 * i, metrics=fresh.metrics(map_image), located=located,
                             collected=i // 30, samples=samples, located_mask=mask)
         assert same_picture(got, encode_jpeg_b64(want)), i
         spliced += b"\xff\xdd" in base64.b64decode(got)[:700]
-    assert spliced >= 50
+    assert spliced >= 50 and narrow >= 50
 
 
 def test_strip_encoder_follows_any_change_and_size():
