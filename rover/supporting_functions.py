@@ -15,6 +15,7 @@ Images are uint8 RGB throughout (OpenCV 5's putText refuses float images).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -142,6 +143,18 @@ _SOF0, _SOS, _RST0, _DRI = 0xC0, 0xDA, 0xD0, b"\xff\xdd"  # JPEG markers (the by
 _MCU_ROWS = 16  # [px] an MCU row at 4:2:0
 
 
+class _ScanMarkers(dict):
+    """strips -> the markers after each strip's data in one scan: restarts RST0..RST7 in turn, then the
+    end of the image."""
+
+    def __missing__(self, strips: int) -> tuple[bytes, ...]:
+        markers = self[strips] = (*(bytes((0xFF, _RST0 + k % 8)) for k in range(strips - 1)), b"\xff\xd9")
+        return markers
+
+
+_SCAN_MARKERS = _ScanMarkers()
+
+
 def _jpeg_layout(jpeg: bytes) -> tuple[int, int, int]:
     """(offset of the SOF0 segment, of the SOS segment, of the SOS segment's end) of a baseline JPEG as
     simplejpeg writes it: marker segments, then one scan; ValueError when it is not laid out so."""
@@ -196,11 +209,9 @@ class StripJpegEncoder:
             if header is None or not strip.startswith(header):  # not the layout the splice relies on
                 return self._encode_whole(rgb)
             self._segments[k] = strip[len(header):-2]  # between the headers and the end-of-image marker
-        parts = [self._header, self._segments[0]]
-        for k, segment in enumerate(self._segments[1:]):
-            parts += (bytes((0xFF, _RST0 + k % 8)), segment)
-        parts.append(b"\xff\xd9")
-        return pybase64.b64encode_as_string(b"".join(parts))
+        markers = _SCAN_MARKERS[len(self._segments)]
+        return pybase64.b64encode_as_string(self._header + b"".join(itertools.chain.from_iterable(
+            zip(self._segments, markers))))
 
     def _encode_whole(self, rgb: np.ndarray) -> str:
         """The picture as encode_jpeg_b64 writes it; its strips are encoded one by one from the next
@@ -330,9 +341,11 @@ class InsetRenderer:
                 strip = plot[low:high, :mask.shape[1]]
                 np.bitwise_or(strip, mask[low - _LINE_HEIGHT * i:high - _LINE_HEIGHT * i], out=strip)
 
-    def _map_inset(self, worldmap_image: np.ndarray, lines: list[str], squares: list[tuple[int, int]]) -> str:
+    def _map_inset(self, worldmap_image: np.ndarray, lines: list[str], squares: list[tuple[int, int]],
+                   changed_rows: tuple[int, int] | None = None) -> str:
         """The map inset as base64 JPEG, redrawn and re-encoded only in the strips where the map, a text
-        line or a square changed since the last one (the inset :meth:`inset1` draws, to the bit)."""
+        line or a square changed since the last one (the inset :meth:`inset1` draws, to the bit); the map
+        is compared within ``changed_rows`` only when they are given (see :meth:`render`)."""
         drawn = self._drawn
         if (drawn is None or drawn[0].shape != worldmap_image.shape or worldmap_image.dtype != np.uint8
                 or drawn[2] != squares):
@@ -342,13 +355,19 @@ class InsetRenderer:
             return self._map_encoder.encode(plot, changed=[True] * -(-len(plot) // _MCU_ROWS))
         last_map, last_lines, _, plot = drawn
         size = len(plot)
-        # Where the map changed, per strip of the inset: strip k shows the map's rows from size - 16·(k + 1)
-        # to size - 16·k (north up); compared in 8-byte words when its rows are made of them.
-        word = np.uint64 if worldmap_image[0].nbytes % 8 == 0 else np.uint8
-        row_words = worldmap_image[0].nbytes // np.dtype(word).itemsize
-        starts = np.maximum(size - _MCU_ROWS * np.arange(-(-size // _MCU_ROWS), 0, -1), 0) * row_words
-        changed = np.logical_or.reduceat(np.not_equal(worldmap_image.reshape(-1).view(word),
-                                                      last_map.reshape(-1).view(word)), starts)[::-1].tolist()
+        # Where the map changed, per strip of the inset (the map rows each one shows: _strip_starts).
+        word, starts = _strip_starts(size, worldmap_image[0].nbytes)
+        if changed_rows is None:
+            changed = np.logical_or.reduceat(np.not_equal(worldmap_image.reshape(-1).view(word),
+                                                          last_map.reshape(-1).view(word)), starts)[::-1].tolist()
+        else:  # the same, from the given rows' comparison
+            changed = [False] * len(starts)
+            low, high = max(changed_rows[0], 0), min(changed_rows[1], size)
+            if low < high:
+                rows = np.not_equal(worldmap_image[low:high].reshape(high - low, -1).view(word),
+                                    last_map[low:high].reshape(high - low, -1).view(word)).any(axis=1)
+                for row in (np.flatnonzero(rows) + low).tolist():
+                    changed[(size - 1 - row) // _MCU_ROWS] = True
         for i, (text, last) in enumerate(itertools.zip_longest(lines, last_lines)):
             if text != last:  # the strips under either line's drawn rows
                 for line in (text, last):
@@ -398,16 +417,31 @@ class InsetRenderer:
 
     def render(self, worldmap_image: np.ndarray, vision_image: np.ndarray, *, mission_time: float = 0.0,
                detections: Iterable[tuple[float, float]] = (), samples: Sequence[tuple[float, float]] = (),
-               collected: int = 0, navigable: np.ndarray | None = None) -> tuple[str, str]:
+               collected: int = 0, navigable: np.ndarray | None = None,
+               changed_rows: tuple[int, int] | None = None) -> tuple[str, str]:
         """The two insets as base64 JPEG: the annotated world map and the vision image.
 
         ``detections`` are located rock positions, ``samples`` the known sample positions (x, y) [m];
         fidelity and mapped are shown only with a ground truth; ``navigable`` as for :meth:`metrics`.
+        ``changed_rows``, if given, are the rows low..high of the map outside which it is the same as at
+        the last render (:meth:`rover.perception.WorldMap.changed_rows`; trusted): only they are compared.
         """
         located, located_mask = self._located_samples(tuple(detections), tuple(samples))
         lines = _text_lines(mission_time, self.metrics(worldmap_image, navigable), located, collected)
-        return (self._map_inset(worldmap_image, lines, _squares(samples, located_mask)),
+        return (self._map_inset(worldmap_image, lines, _squares(samples, located_mask), changed_rows),
                 encode_jpeg_b64(inset_image2(vision_image)))
+
+
+@functools.lru_cache(maxsize=8)
+def _strip_starts(size: int, row_bytes: int) -> tuple[type, np.ndarray]:
+    """(the word a map image of ``size`` rows of ``row_bytes`` is compared in: 8 bytes when its rows are
+    made of them, the first word of the map rows each strip of the inset shows): strip k shows the
+    map's rows from size - 16·(k + 1) to size - 16·k (north up), listed last strip first."""
+    word = np.uint64 if row_bytes % 8 == 0 else np.uint8
+    row_words = row_bytes // np.dtype(word).itemsize
+    starts = np.maximum(size - _MCU_ROWS * np.arange(-(-size // _MCU_ROWS), 0, -1), 0) * row_words
+    starts.flags.writeable = False  # shared by every call
+    return word, starts
 
 
 def _text_lines(mission_time: float, metrics: MapMetrics | None, located: int, collected: int) -> list[str]:
