@@ -28,19 +28,13 @@ from tqdm import tqdm
 from rover.config import load_config
 from rover.recording import read_recording
 from rover.replay import SPAWN_RADIUS, read_frame, replay
+from rover.sim.bench import real_recordings
 from rover.supporting_functions import load_ground_truth, load_spawn_points
 from rover.supporting_functions import map_metrics
 
 REPO = Path(__file__).resolve().parent.parent
 UDACITY = Path(os.environ.get("ROVER_UDACITY_DATA", REPO.parent / "shared" / "udacity"))
 UNITY = Path(os.environ.get("ROVER_UNITY_DATA", UDACITY.parent / "unity"))
-RECORDINGS = Path(os.environ.get("ROVER_RECORDINGS", UDACITY.parent / "recordings"))
-
-
-def default_recordings() -> list[Path]:
-    found = sorted((p for p in RECORDINGS.iterdir() if (p / "robot_log.csv").exists()),
-                   key=lambda p: p.name.lower()) if RECORDINGS.is_dir() else []
-    return found + [UDACITY / "test_dataset"]
 
 
 def decoded(frames):
@@ -95,7 +89,7 @@ def main() -> int:
     config = load_config(args.config)
     truth = load_ground_truth(args.ground_truth, config.mapping.world_size)
     spawns = load_spawn_points(args.spawns)
-    directories = [Path(p) for p in args.recordings] or default_recordings()
+    directories = [Path(p) for p in args.recordings] or real_recordings()
     rows = [measure(d, config, truth, spawns) for d in tqdm(directories, desc="recordings", file=sys.stderr)]
     text = table(rows)
     Path(args.out).write_text(text, encoding="utf-8")

@@ -23,30 +23,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 from pathlib import Path
 
 import cv2
 from tqdm import tqdm
 
+from rover.sim.bench import data_defaults, real_recordings
 from rover.sim.compare_camera import MIN_FRAMES, CameraComparison, summarise
 from rover.sim.world import unity_world
 
-REPO = Path(__file__).resolve().parent.parent
-UDACITY = Path(os.environ.get("ROVER_UDACITY_DATA", REPO.parent / "shared" / "udacity"))
-UNITY = Path(os.environ.get("ROVER_UNITY_DATA", UDACITY.parent / "unity"))
-RECORDINGS = Path(os.environ.get("ROVER_RECORDINGS", UDACITY.parent / "recordings"))
 log = logging.getLogger("sim_vs_real")
-
-
-def default_recordings() -> list[Path]:
-    """Every recording folder in $ROVER_RECORDINGS, then the Udacity test_dataset."""
-    found = sorted(p for p in RECORDINGS.iterdir() if (p / "robot_log.csv").is_file()) if RECORDINGS.is_dir() else []
-    dataset = UDACITY / "test_dataset"
-    if (dataset / "robot_log.csv").is_file():
-        found.append(dataset)
-    return found
 
 
 def dynamics_figures_or_none(recording: Path, world) -> dict | None:
@@ -89,19 +76,16 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.frames < 1:
         parser.error("--frames must be at least 1")
-    recordings = args.recordings or default_recordings()
-    if not recordings:
-        parser.error(f"no recordings found in {RECORDINGS} nor {UDACITY / 'test_dataset'}")
+    recordings = args.recordings or real_recordings()
     for path in recordings:
         if not (path / "robot_log.csv").is_file():
             parser.error(f"{path}: not a recording (no robot_log.csv)")
-    world_files = (UDACITY / "calibration_images" / "map_bw.png", UNITY / "terrain_height_zx_513.npy",
-                   UNITY / "sample_spawn_points_xz.csv")
-    missing = [str(p) for p in world_files if not p.is_file()]
+    world_files = data_defaults()
+    missing = [str(p) for p in world_files.values() if not p.is_file()]
     if missing:
         parser.error(f"Unity world files not found: {', '.join(missing)} (set ROVER_UDACITY_DATA / ROVER_UNITY_DATA)")
     cv2.setNumThreads(1)
-    world = unity_world(*world_files)
+    world = unity_world(**world_files)
     comparison = CameraComparison(world)
     results, all_scores, all_sums = {}, [], None
     for path in tqdm(recordings, desc="recordings", unit="recording", file=sys.stderr):

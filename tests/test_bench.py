@@ -141,3 +141,17 @@ def test_the_tracker_notes_when_the_last_sample_was_collected():
         tracker.update({"time": t, "body": BodyState(x=0.0, z=0.0, yaw=0.0), "requested": Control(),
                         "samples_collected": collected, "samples_total": 6})
     assert tracker.all_collected_s == 2.0
+
+
+def test_real_recordings_are_the_logged_folders_by_name_then_the_udacity_dataset(tmp_path, monkeypatch):
+    for name in ("zeta", "Alpha", "beta"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "robot_log.csv").write_text("Path;SteerAngle\n", encoding="utf-8")
+    (tmp_path / "no_log").mkdir()
+    (tmp_path / "README.md").write_text("not a recording\n", encoding="utf-8")
+    monkeypatch.setenv("ROVER_RECORDINGS", str(tmp_path))
+    monkeypatch.setenv("ROVER_UDACITY_DATA", str(tmp_path / "udacity"))
+    assert bench.real_recordings() == [tmp_path / "Alpha", tmp_path / "beta", tmp_path / "zeta",
+                                       tmp_path / "udacity" / "test_dataset"]
+    monkeypatch.setenv("ROVER_RECORDINGS", str(tmp_path / "absent"))
+    assert bench.real_recordings() == [tmp_path / "udacity" / "test_dataset"]

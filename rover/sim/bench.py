@@ -44,15 +44,30 @@ MEASURED_FIELDS = ("wall_time_s", "cpu_time_s", "worker_max_rss_mb")  # vary run
 SHIPPED = "shipped"  # --config name of the shipped defaults
 
 
-def data_defaults() -> dict[str, Path]:
-    """Where the Unity world files are unless --map/--heights/--spawns say otherwise: ROVER_UDACITY_DATA
-    and ROVER_UNITY_DATA, else ../shared/{udacity,unity} beside the repository, as the tests find them."""
+def _data_roots() -> tuple[Path, Path, Path]:
+    """(udacity, unity, recordings): ROVER_UDACITY_DATA, ROVER_UNITY_DATA and ROVER_RECORDINGS, else
+    ../shared/{udacity,unity,recordings} beside the repository, as the tests find them."""
     repo = Path(__file__).resolve().parents[2]
     udacity = Path(os.environ.get("ROVER_UDACITY_DATA", repo.parent / "shared" / "udacity"))
     unity = Path(os.environ.get("ROVER_UNITY_DATA", udacity.parent / "unity"))
+    return udacity, unity, Path(os.environ.get("ROVER_RECORDINGS", udacity.parent / "recordings"))
+
+
+def data_defaults() -> dict[str, Path]:
+    """Where the Unity world files are unless --map/--heights/--spawns say otherwise."""
+    udacity, unity, _ = _data_roots()
     return {"map_path": udacity / "calibration_images" / "map_bw.png",
             "heights_path": unity / "terrain_height_zx_513.npy",
             "spawns_path": unity / "sample_spawn_points_xz.csv"}
+
+
+def real_recordings() -> list[Path]:
+    """The real Unity recordings the benchmarks measure against by default: every folder of the recordings
+    root that holds a robot_log.csv, by name (case aside), then the Udacity test_dataset."""
+    udacity, _, root = _data_roots()
+    found = sorted((p for p in root.iterdir() if (p / "robot_log.csv").is_file()),
+                   key=lambda p: p.name.lower()) if root.is_dir() else []
+    return found + [udacity / "test_dataset"]
 
 
 def config_hash(config: Config) -> str:

@@ -46,7 +46,6 @@ import argparse
 import functools
 import logging
 import math
-import os
 import sys
 from collections import Counter
 from dataclasses import dataclass, replace
@@ -56,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from rover.recording import read_recording
+from rover.sim.bench import data_defaults, real_recordings
 from rover.sim.dynamics import (BodyState, Control, Rock, SimParams, bicycle_yaw_rate, brake_deceleration,
                                 brake_target, origin_speed, reported_speed, settle, slope_acceleration, transition)
 from rover.sim.world import World, unity_world
@@ -243,19 +243,10 @@ def window_class(log: Log, start: int, end: int, turning: bool) -> str:
     return "at_rest"
 
 
-def recordings_dirs() -> tuple[Path, Path]:
-    """($ROVER_RECORDINGS, $ROVER_UDACITY_DATA): by default ../shared/udacity and its sibling recordings,
-    as the tests and benchmarks find them."""
-    udacity = Path(os.environ.get("ROVER_UDACITY_DATA", Path(__file__).resolve().parents[3] / "shared" / "udacity"))
-    return Path(os.environ.get("ROVER_RECORDINGS", udacity.parent / "recordings")), udacity
-
-
 @functools.lru_cache(maxsize=1)
 def recorded_world() -> World:
     """The Unity world every recording was driven in: its terrain heights (the wall feet's slopes), walls and
     boulders, as the simulator builds it from the files ``rover bench`` finds by default."""
-    from rover.sim.bench import data_defaults
-
     files = data_defaults()
     missing = [str(path) for path in files.values() if not path.is_file()]
     if missing:
@@ -572,13 +563,6 @@ def our_laws(params: SimParams) -> dict:
             "turn_in_place_rate": {"deg_per_s": params.turn_in_place_rate}}
 
 
-def default_recordings() -> list[Path]:
-    """Every folder in $ROVER_RECORDINGS (default ../shared/recordings) and the Udacity test_dataset."""
-    recordings, udacity = recordings_dirs()
-    found = sorted(path for path in recordings.iterdir() if path.is_dir()) if recordings.is_dir() else []
-    return found + [udacity / "test_dataset"]
-
-
 def _law_text(laws: dict) -> str:
     drive = laws.get("drive", {})
     parts = []
@@ -631,7 +615,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     if args.every < 1:
         parser.error(f"--every must be >= 1, got {args.every}")
-    paths = args.recordings or default_recordings()
+    paths = args.recordings or real_recordings()
     params = SimParams()
     if args.windows:
         world = recorded_world()
