@@ -274,6 +274,11 @@ class DecisionConfig:
     # canyon's mouth touches this weak obstacle while a wall's foot touches wall seen up close
     weak_obstacle_evidence: float = 6.0
     mouth_radius: float = 8.0  # [m] frontier next to such ground this close to the rover is visited first
+    # Frontier order: a goal's path cost [m] plus frontier_gain_weight times the share of the square
+    # 2 frontier_gain_radius + 1 cells wide around it that is known (weak obstacle counts as unknown),
+    # so a canyon's mouth passed by is explored before the pocket next to it (0: nearest first)
+    frontier_gain_weight: float = 20.0  # [m]
+    frontier_gain_radius: int = 8  # [cells]
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
@@ -317,7 +322,7 @@ class DecisionConfig:
             _require(value > 0, f"decision.{name} must be positive, got {value}")
         for name in ("throttle_gain", "brake", "brake_gain", "stop_distance", "rock_ignore_time", "wall_weight",
                      "explored_radius", "stop_delay", "min_evidence",
-                     "weak_obstacle_evidence"):
+                     "weak_obstacle_evidence", "frontier_gain_weight", "frontier_gain_radius"):
             _require(getattr(self, name) >= 0, f"decision.{name} must not be negative")
         _require(0 <= self.turn_slowdown < 1, "decision.turn_slowdown must be within [0, 1)")
         _require(0 < self.bin_fill <= 1, "decision.bin_fill must be within (0, 1]")

@@ -687,9 +687,10 @@ def _weak_obstacle(memory: NavigationMemory, s: Situation, navigable: np.ndarray
 
 
 def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, goals: np.ndarray,
-                        cost: np.ndarray) -> list[tuple[int, int]] | None:
+                        cost: np.ndarray, arrival: np.ndarray | None) -> list[tuple[int, int]] | None:
     """Path to the nearest of ``goals`` within mouth_radius of the rover that touches unseen or
-    far-seen ground (``weak``, :func:`_weak_obstacle`), if it is at most twice mouth_radius long.
+    far-seen ground (``weak``, :func:`_weak_obstacle`), if it is at most twice mouth_radius long
+(nearest counting the ``arrival`` cost, :func:`_frontier_arrival`).
 
     Goals are many and the nearest by path is often just the next stretch of a canyon, so a side
     canyon's mouth passed on the way stays a leftover that grows ever farther; looked into while
@@ -697,8 +698,18 @@ def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, g
     radius = s.config.mouth_radius
     mouths = goals & planning.frontier_mask(navigable, ~weak, 1)
     mouths &= planning.disk_mask(goals.shape, [s.position], radius)
-    cells = planning.shortest_path(cost, _rover_cell(s), mouths) if mouths.any() else None
+    cells = planning.shortest_path(cost, _rover_cell(s), mouths, arrival=arrival) if mouths.any() else None
     return cells if cells is not None and len(cells) <= 2.0 * radius else None
+
+
+def _frontier_arrival(s: Situation, known: np.ndarray, weak: np.ndarray) -> np.ndarray | None:
+    """Arrival cost [m] of each exploration goal (:func:`planning.shortest_path`): frontier_gain_weight
+    times the known share of the ground around it, so of two frontiers the one opening onto more
+    unexplored ground wins unless it is that much farther (None: nearest first)."""
+    cfg = s.config
+    if cfg.frontier_gain_weight <= 0:
+        return None
+    return cfg.frontier_gain_weight * planning.known_share(known & ~weak, cfg.frontier_gain_radius)
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
@@ -710,9 +721,10 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
         return _travel(memory, s)
     weak = _weak_obstacle(memory, s, navigable)
     frontier = _exploration_goals(memory, s, navigable, known, weak, cost, cfg.frontier_min_cells)
-    cells = _path_to_near_mouth(s, navigable, weak, frontier, cost) if frontier.any() else None
+    arrival = _frontier_arrival(s, known, weak) if frontier.any() else None
+    cells = _path_to_near_mouth(s, navigable, weak, frontier, cost, arrival) if frontier.any() else None
     if cells is None and frontier.any():
-        cells = planning.shortest_path(cost, _rover_cell(s), frontier)
+        cells = planning.shortest_path(cost, _rover_cell(s), frontier, arrival=arrival)
     log.debug("t=%.1f frontier search at (%.1f, %.1f): %d frontier cells, %s", s.now, *s.position,
               np.count_nonzero(frontier), f"goal {cells[-1]}, {len(cells)} cells away" if cells else "none reachable")
     if cells is not None:

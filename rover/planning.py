@@ -4,7 +4,8 @@ Grids are indexed like the world map, ``[row = world y, col = world x]``; cells 
 as ``(x, y)`` integer pairs and a cell's centre is ``(x + 0.5, y + 0.5)`` metres. The
 planner only ever sees what the rover itself mapped (plus where it has driven), never the
 ground truth. Shortest paths are Dijkstra searches that stop at the first goal cell
-popped, so one search finds the nearest of many goals (A* when a single goal is given).
+popped, so one search finds the nearest of many goals (A* when a single goal is given), or,
+with an arrival cost per goal cell, the goal cheapest to reach and arrive at.
 """
 
 from __future__ import annotations
@@ -78,6 +79,16 @@ def distance_to(mask: np.ndarray) -> np.ndarray:
     return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
+def known_share(known: np.ndarray, radius: int) -> np.ndarray:
+    """Share of each cell's (2 radius + 1)-cell square that ``known`` covers (the area outside the
+    map counts as known: nothing is to be found there); a frontier with much unknown around it
+    opens onto more unexplored ground than one at a pocket's end."""
+    side = 2 * radius + 1
+    padded = np.pad(known.astype(np.float32), radius, constant_values=1.0)
+    return cv2.boxFilter(padded, -1, (side, side), borderType=cv2.BORDER_CONSTANT)[radius:-radius or None,
+                                                                                radius:-radius or None]
+
+
 def disk_mask(shape: tuple[int, int], points: list[tuple[float, float]], radius: float) -> np.ndarray:
     """Boolean grid of the cells whose centres lie within ``radius`` [m] of any of ``points`` (x, y)."""
     mask = np.zeros(shape, np.uint8)
@@ -87,12 +98,15 @@ def disk_mask(shape: tuple[int, int], points: list[tuple[float, float]], radius:
 
 
 def shortest_path(cost: np.ndarray, start: tuple[int, int], goals: np.ndarray,
-                  target: tuple[int, int] | None = None) -> list[tuple[int, int]] | None:
+                  target: tuple[int, int] | None = None,
+                  arrival: np.ndarray | None = None) -> list[tuple[int, int]] | None:
     """Cheapest 8-connected path from ``start`` to the nearest cell of the boolean ``goals`` grid.
 
     A step's cost is its length [cells] times the cost of the cell entered; the start cell
     itself may be impassable (the rover can always drive off the cell it stands on). With
     ``target`` (the single goal) the search is A* with the octile distance as heuristic.
+    With ``arrival`` (a grid of costs >= 0) the goal minimises path cost plus its arrival cost:
+    a goal popped becomes an arrival entry at that total, and the first arrival popped wins.
     Returns the cells (x, y) from start to goal inclusive, or None when no goal is reachable.
     """
     rows, cols = cost.shape
@@ -101,6 +115,8 @@ def shortest_path(cost: np.ndarray, start: tuple[int, int], goals: np.ndarray,
         return None
     flat_cost = cost.ravel()
     flat_goal = goals.ravel()
+    flat_arrival = None if arrival is None else arrival.ravel()
+    arrived = rows * cols  # an index >= this is the arrival at goal index - arrived
     start_index = sy * cols + sx
     best = {start_index: 0.0}
     parent = {start_index: -1}
@@ -116,11 +132,16 @@ def shortest_path(cost: np.ndarray, start: tuple[int, int], goals: np.ndarray,
     closed = set()
     while queue:
         _, g, index = heapq.heappop(queue)
+        if index >= arrived:
+            return _walk_back(parent, index - arrived, cols)
         if index in closed:
             continue
         closed.add(index)
         if flat_goal[index]:
-            return _walk_back(parent, index, cols)
+            if flat_arrival is None:
+                return _walk_back(parent, index, cols)
+            total = g + float(flat_arrival[index])
+            heapq.heappush(queue, (total, total, index + arrived))
         y, x = divmod(index, cols)
         for dx, dy, length in _STEPS:
             nx, ny = x + dx, y + dy
