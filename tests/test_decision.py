@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -472,6 +473,38 @@ def test_a_side_canyon_seen_only_from_afar_is_looked_into_before_nearer_leftover
     assert 105 <= mouth[0] <= 110 and mouth[1] <= 96, mouth
     west_end = _side_canyon_goal(5.0)  # the same ground seen up close as wall: no mouth
     assert west_end[0] <= 93, west_end
+
+
+MISSION_STATE = Path(__file__).parent / "data" / "unity_seed5_359s.npz"  # tests/data/planning_state.py
+
+
+def _frontier_goal_at_the_northern_canyon_mouth(config: DecisionConfig) -> tuple[int, int]:
+    """Goal of a frontier search from Unity seed 5's real state at 359 s (nearest-first order up to
+    then), the rover at the mouth of the northern canyon (x 99..119, y 128..192, never entered),
+    next to a pocket going east, one sample left (in the southern canyon)."""
+    saved = np.load(MISSION_STATE)
+    rig = Rig(config)
+    rig.state.start = tuple(saved["start"])
+    evidence = rig.state.worldmap.drive_evidence
+    evidence[..., 2], evidence[..., 0] = saved["nav"], saved["obs"]
+    memory = rig.state.navigation
+    memory.visited, memory.impassable = saved["visited"].copy(), saved["impassable"].copy()
+    memory.first_visit, memory.last_visit = saved["first_visit"].copy(), saved["last_visit"].copy()
+    memory.finished_goals = [tuple(goal) for goal in saved["finished_goals"]]
+    memory.collected = [tuple(spot) for spot in saved["collected"]]
+    rig.now = float(saved["now"])
+    memory.last_gain_time = rig.now - 2 * config.stagnation_time  # stagnating: the next frame searches
+    x, y, yaw = saved["pose"]
+    rig.step(OPEN_FIELD, dt=0.04, speed=1.0, x=x, y=y, yaw=yaw, sample_count=int(saved["samples_left"]))
+    assert rig.mode is Mode.GOTO
+    return rig.state.navigation.goal
+
+
+def test_a_canyon_mouth_passed_by_on_a_real_map_is_explored_before_the_pocket_beside_it():
+    goal = _frontier_goal_at_the_northern_canyon_mouth(CONFIG)
+    assert 110 <= goal[0] <= 126 and goal[1] >= 120, goal  # into the northern canyon
+    nearest = _frontier_goal_at_the_northern_canyon_mouth(dataclasses.replace(CONFIG, frontier_gain_weight=0.0))
+    assert nearest[0] >= 130 and nearest[1] <= 117, nearest  # the old order: the pocket east, nearer
 
 
 def _path_cells(rig: Rig) -> set[tuple[int, int]]:

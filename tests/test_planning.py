@@ -103,6 +103,29 @@ def test_nearest_of_many_goals_is_found():
     assert cells[-1] == (8, 5)
 
 
+def test_arrival_costs_pick_the_goal_cheapest_to_reach_and_arrive_at():
+    cost = planning.traversal_cost(planning.clearance_map(np.ones((10, 30), bool)), 0.5, 0.0)
+    goals = np.zeros((10, 30), bool)
+    goals[5, 25] = goals[5, 8] = True
+    arrival = np.zeros((10, 30))
+    arrival[5, 8] = 30.0  # 6 cells away, but dear to arrive at: the goal 23 cells away wins
+    cells = planning.shortest_path(cost, (2, 5), goals, arrival=arrival)
+    assert cells[-1] == (25, 5) and len(cells) == 24
+    arrival[5, 8] = 10.0  # 6 + 10 < 23: the near goal again
+    assert planning.shortest_path(cost, (2, 5), goals, arrival=arrival)[-1] == (8, 5)
+    assert planning.shortest_path(cost, (2, 5), goals, arrival=np.zeros((10, 30))) == \
+        planning.shortest_path(cost, (2, 5), goals)
+
+
+def test_known_share_is_the_known_part_of_the_square_around_a_cell_the_map_edge_known():
+    known = np.zeros((12, 12), bool)
+    known[:, :6] = True
+    share = planning.known_share(known, 2)
+    assert share[6, 3] == 1.0 and share[6, 9] == 0.0 and share[6, 6] == pytest.approx(2 / 5)
+    assert share[0, 9] == pytest.approx(2 / 5)  # two of the square's five rows lie beyond the edge
+    assert planning.known_share(known, 0)[6].tolist() == [1.0] * 6 + [0.0] * 6
+
+
 def test_frontier_is_navigable_ground_next_to_unknown_in_big_enough_clusters():
     known = np.zeros((10, 10), bool)
     known[:, :6] = True
