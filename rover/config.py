@@ -265,7 +265,7 @@ class DecisionConfig:
     frontier_min_cells: int = 3  # [cells] smallest frontier cluster worth a visit
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
     explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
-    search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
+    search_radius: float = 2.5  # [m] the same, once the map is swept (samples missing, or time left)
     revisit_distance: float = 15.0  # [m] nearest old ground worth revisiting when samples are missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.drive_vote_range) below which a cell is unexplored
@@ -299,7 +299,8 @@ class DecisionConfig:
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
     home_radius: float = 2.0  # [m] stop this close to the start
-    # With every sample aboard the rover explores on until it must leave to be home by return_by.
+    # With every sample aboard the rover explores on (to search_radius once the map is swept) until it
+    # must leave to be home by return_by.
     return_by: float = 570.0  # [s] mission time to be home by (the limit is 600 s)
     return_speed: float = 1.5  # [m/s] average speed on the way home (missions average 1.6 m/s with turns)
     return_detour: float = 1.5  # the way home's length over the straight distance

@@ -12,8 +12,9 @@ Added to it, each one small mode function picked from :data:`MODES`:
 * ``approach`` / ``pickup``: drive to a seen rock, stop when ``near_sample``, pick it up
   (only when near and stopped: the simulator freezes otherwise), wait, resume;
 * ``goto``: when crawling stops finding new ground, drive a planned path (rover's own map,
-  wall margin) to a located rock no pickup took, else to the nearest frontier; ``home``: back
-  to the start at the end; ``done``.
+  wall margin) to a located rock no pickup took, else to the frontier cheapest by path cost
+  plus the known share of the ground around it (a canyon's mouth before a pocket's end); once
+  the map is swept, again to search_radius; ``home``: back to the start at the end; ``done``.
 
 Only telemetry and the rover's own map are used, never the ground truth, so the same code
 drives the real simulator. The clock is the mission clock passed in as ``now``.
@@ -713,8 +714,10 @@ def _frontier_arrival(s: Situation, known: np.ndarray, weak: np.ndarray) -> np.n
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
-    """Plan to a located rock no pickup took, else to the nearest reachable frontier; with none
-    left, search closer, then revisit old ground while samples are missing, or plan home when none are."""
+    """Plan to a located rock no pickup took, else to the reachable frontier cheapest by path and
+    arrival cost (:func:`_frontier_arrival`); with none left, search closer (samples missing, or
+    time left before return_by), then revisit old ground while samples are missing, or plan home
+    when none are."""
     cfg = s.config
     navigable, known, cost = _planning_grids(memory, s)
     if s.samples_left > 0 and _plan_rock(memory, s, cost):
@@ -732,8 +735,10 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
         return _travel(memory, s)
     if s.samples_left > 0 and frontier.any() and _plan_bridge(memory, s, frontier):
         return _travel(memory, s)
-    if s.samples_left > 0 and not memory.fine_search:
-        memory.fine_search = True  # samples hide in pockets the sweep only glanced into: look closer
+    if not memory.fine_search:
+        # Samples hide in pockets the sweep only glanced into; with every sample aboard, the time
+        # left before return_by maps the wall feet from closer: either way, look closer.
+        memory.fine_search = True
         return _seek_frontier(memory, s)
     if s.samples_left > 0 and _plan_revisit(memory, s, navigable, cost):
         return _travel(memory, s)

@@ -558,7 +558,8 @@ def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_a
     rig = Rig()
     corridor(rig)
     rig.step(speed=1.0, x=100.0, sample_count=0)  # the start (100, 100)
-    _drove(rig, range(90, 131))
+    for lane in (97.0, 103.0, 100.0):  # swept even for the closer search
+        _drove(rig, range(90, 131), y=lane)
     for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
         command = rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0, sample_count=0)
     assert rig.mode is Mode.HOME
@@ -571,12 +572,13 @@ def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_a
     assert held.brake > 0 and held.throttle == 0 and not held.pickup
 
 
-def test_with_samples_missing_the_swept_map_is_searched_closer_instead_of_going_home():
+@pytest.mark.parametrize("samples_left", [2, 0])
+def test_a_swept_map_is_searched_closer_with_samples_missing_or_time_left_before_going_home(samples_left):
     rig = Rig()
     corridor(rig)
     _drove(rig, range(90, 131))  # along the middle, y = 100: the 11 m wide corridor counts as swept
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=samples_left)
         assert rig.mode is not Mode.HOME
     assert rig.mode is Mode.GOTO and rig.state.navigation.fine_search
     goal = rig.state.navigation.goal
