@@ -303,7 +303,7 @@ class DecisionConfig:
     # must leave to be home by return_by.
     return_by: float = 570.0  # [s] mission time to be home by (the limit is 600 s)
     return_speed: float = 1.5  # [m/s] average speed on the way home (missions average 1.6 m/s with turns)
-    return_detour: float = 1.5  # the way home's length over the straight distance
+    return_detour: float = 1.1  # the way home's driven length (turns and stops included) over the planned path's
     give_up_by: float = 800.0  # [s] mission time after which it heads home whatever is left
 
     def __post_init__(self):
@@ -350,6 +350,7 @@ class DecisionConfig:
         _require(self.bridge_cost > 1.0 + self.wall_weight,
                  "decision.bridge_cost must exceed 1 + decision.wall_weight (the dearest passable cell)")
         _require(self.return_by <= self.give_up_by, "decision.return_by exceeds decision.give_up_by")
+        _require(self.return_detour >= 1, "decision.return_detour must be at least 1 (no way is shorter than planned)")
 
 
 @dataclass(frozen=True)

@@ -394,7 +394,7 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
                 return command
         memory.enter(Mode.STOP, s.now, "braking")
         return _stop(memory, s)
-    if _time_to_go_home(s) and _plan_home(memory, s):
+    if _time_to_go_home(memory, s) and _plan_home(memory, s):
         return _travel(memory, s)
     if _stagnating(memory, s) and s.now >= memory.next_frontier_search:
         command = _seek_frontier(memory, s)
@@ -404,14 +404,25 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
     return drive(s.config, s.telemetry.speed, steer, target_speed(s.config, s.clearance, steer))
 
 
-def _time_to_go_home(s: Situation) -> bool:
-    """Every sample aboard and just time enough left to be home by return_by (the way home
-    estimated from the straight distance, return_detour and return_speed), or past give_up_by."""
+def _time_to_go_home(memory: NavigationMemory, s: Situation) -> bool:
+    """Every sample aboard and just time enough left to be home by return_by, or past give_up_by.
+
+    The way home is the planned path's length times return_detour at return_speed, re-planned every
+    replan_interval (so counted one interval early): a fixed detour on the straight distance
+    overestimates a straight way home and underestimates a winding one."""
     cfg = s.config
     if s.now >= cfg.give_up_by:
         return True
-    distance = math.hypot(s.position[0] - s.start[0], s.position[1] - s.start[1])
-    return s.samples_left == 0 and s.now + cfg.return_detour * distance / cfg.return_speed >= cfg.return_by
+    if s.samples_left > 0 or s.now < memory.home_check_at:
+        return False
+    memory.home_check_at = s.now + cfg.replan_interval
+    cells = _path_home(memory, s, (int(s.start[0]), int(s.start[1])))
+    if cells is None:
+        return True  # no way home on the map as it is: leave now, _plan_home forgets remembered blocks
+    centres = planning.cell_centres(cells)
+    way = float(np.hypot(*np.diff(centres, axis=0).T).sum()) + math.dist(s.position, centres[0]) + math.dist(
+        centres[-1], s.start)
+    return s.now + cfg.replan_interval + cfg.return_detour * way / cfg.return_speed >= cfg.return_by
 
 
 def _stagnating(memory: NavigationMemory, s: Situation) -> bool:
@@ -558,7 +569,7 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
     if memory.mode is Mode.GOTO and (s.now - memory.goal_since > cfg.goal_timeout
                                      or memory.goal_blocks >= cfg.goal_blocked_limit):
         return _give_up_goal(memory, s)
-    if memory.mode is Mode.GOTO and _time_to_go_home(s) and _plan_home(memory, s):
+    if memory.mode is Mode.GOTO and _time_to_go_home(memory, s) and _plan_home(memory, s):
         return _travel(memory, s)
     point, memory.path_index = planning.pursuit_point(memory.path, s.position, cfg.lookahead, memory.path_index)
     error = heading_error(s.position, s.telemetry.yaw, point)

@@ -62,6 +62,7 @@ class NavigationMemory:
     goal_since: float = 0.0  # [s]
     goal_blocks: int = 0  # times the rover was blocked on the way to the current goal
     planned_at: float = -math.inf  # [s]
+    home_check_at: float = -math.inf  # [s] when decision._time_to_go_home may plan the way home again
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
     fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
     revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier

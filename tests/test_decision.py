@@ -746,11 +746,12 @@ def test_no_trip_to_a_rock_seen_too_rarely_or_already_picked_up(collected):
     assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rock_trips
 
 
-@pytest.mark.parametrize("samples_left, home_at", [(0, 40.0 / 3.0), (2, 30.0)])
+@pytest.mark.parametrize("samples_left, home_at", [(0, 12.0), (2, 30.0)])
 def test_a_full_rover_leaves_in_time_to_be_home_by_return_by_and_any_rover_after_give_up_by(samples_left, home_at):
-    """Driving away at 1 m/s from 10 m out, 2 m/s home: t + (10 + t) / 2 >= 25 from t = 13.3 s."""
+    """Driving away at 1 m/s from 10 m out, 2 m/s home, the way home checked every 2 s and counted
+    2 s early: t + 2 + (10 + t) / 2 >= 25 from t = 12 s, so it leaves at the first check from then."""
     config = dataclasses.replace(CONFIG, return_by=25.0, return_speed=2.0, return_detour=1.0, give_up_by=30.0,
-                                 stagnation_time=100.0)
+                                 stagnation_time=100.0, replan_interval=2.0)
     rig = Rig(config)
     corridor(rig)
     rig.step(speed=1.0, x=100.0, sample_count=samples_left)
@@ -759,4 +760,28 @@ def test_a_full_rover_leaves_in_time_to_be_home_by_return_by_and_any_rover_after
         rig.step(OPEN_FIELD, speed=1.0, x=110.0 + rig.now - started, sample_count=samples_left)
         assert rig.now < 40.0
     assert rig.mode is Mode.HOME
-    assert rig.now - started == pytest.approx(home_at, abs=0.15)
+    late = config.replan_interval if samples_left == 0 else 0.0
+    assert home_at - 0.15 <= rig.now - started <= home_at + late + 0.15
+
+
+def test_a_full_rover_leaves_by_the_way_home_it_plans_not_the_straight_distance():
+    """Home at (100, 100) is 10 m north of the rover, but a wall between them leaves the way round
+    by x = 130 (about 70 m): at 2 m/s the rover must leave by return_by - 35 s - 2 s."""
+    config = dataclasses.replace(CONFIG, return_by=60.0, return_speed=2.0, return_detour=1.0, stagnation_time=100.0)
+    rig = Rig(config)
+    navigable = np.zeros((200, 200), bool)
+    navigable[97:104, 95:133] = navigable[87:94, 95:133] = True  # two 7 m corridors, y = 100 and y = 90
+    navigable[87:104, 126:133] = True  # joined at the east end
+    _paint(rig.state, navigable)
+    rig.step(speed=1.0, x=100.0, y=100.0, sample_count=0)  # the start
+    _drove(rig, range(100, 130), y=100.0)
+    _drove(rig, range(100, 130), y=90.0)
+    for i in range(60):  # to and fro at the west end of the y = 90 corridor
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.5 + 0.5 * (i % 2), y=90.5, sample_count=0)
+        if rig.mode is not Mode.FORWARD:
+            break
+    assert rig.mode is Mode.HOME and 20.0 <= rig.now <= config.return_by - 60.0 / config.return_speed
+    assert max(y for _, y in rig.state.navigation.path) == pytest.approx(100.5, abs=1.0)
+    assert max(x for x, _ in rig.state.navigation.path) >= 126.0
+
+
