@@ -265,7 +265,7 @@ class DecisionConfig:
     frontier_min_cells: int = 3  # [cells] smallest frontier cluster worth a visit
     explored_radius: float = 3.0  # [m] frontier cells this close to a reached or failed goal are skipped
     explore_radius: float = 4.0  # [m] passable ground farther than this from the rover's track is unexplored
-    search_radius: float = 2.5  # [m] the same, once the map is swept but samples are still missing
+    search_radius: float = 2.5  # [m] the same, once the map is swept (samples missing, or time left)
     revisit_distance: float = 15.0  # [m] nearest old ground worth revisiting when samples are missing
     passable_share: float = 0.35  # share of a cell's evidence that must be navigable for paths through it
     min_evidence: float = 3.0  # [frames] near-weighted votes (mapping.drive_vote_range) below which a cell is unexplored
@@ -274,6 +274,11 @@ class DecisionConfig:
     # canyon's mouth touches this weak obstacle while a wall's foot touches wall seen up close
     weak_obstacle_evidence: float = 6.0
     mouth_radius: float = 8.0  # [m] frontier next to such ground this close to the rover is visited first
+    # Frontier order: a goal's path cost [m] plus frontier_gain_weight times the share of the square
+    # 2 frontier_gain_radius + 1 cells wide around it that is known (weak obstacle counts as unknown),
+    # so a canyon's mouth passed by is explored before the pocket next to it (0: nearest first)
+    frontier_gain_weight: float = 20.0  # [m]
+    frontier_gain_radius: int = 8  # [cells]
     wall_margin: float = 3.0  # [m] clearance below which a cell's path cost rises
     wall_weight: float = 6.0  # extra cost of a cell next to a wall
     lookahead: float = 2.5  # [m] pure-pursuit lookahead along a path
@@ -294,10 +299,11 @@ class DecisionConfig:
     path_turn_angle: float = 50.0  # [deg] heading error at which the rover turns in place onto its path
     path_turn_done: float = 15.0  # [deg] heading error at which that turn stops
     home_radius: float = 2.0  # [m] stop this close to the start
-    # With every sample aboard the rover explores on until it must leave to be home by return_by.
+    # With every sample aboard the rover explores on (to search_radius once the map is swept) until it
+    # must leave to be home by return_by.
     return_by: float = 570.0  # [s] mission time to be home by (the limit is 600 s)
     return_speed: float = 1.5  # [m/s] average speed on the way home (missions average 1.6 m/s with turns)
-    return_detour: float = 1.5  # the way home's length over the straight distance
+    return_detour: float = 1.1  # the way home's driven length (turns and stops included) over the planned path's
     give_up_by: float = 800.0  # [s] mission time after which it heads home whatever is left
 
     def __post_init__(self):
@@ -317,7 +323,7 @@ class DecisionConfig:
             _require(value > 0, f"decision.{name} must be positive, got {value}")
         for name in ("throttle_gain", "brake", "brake_gain", "stop_distance", "rock_ignore_time", "wall_weight",
                      "explored_radius", "stop_delay", "min_evidence",
-                     "weak_obstacle_evidence"):
+                     "weak_obstacle_evidence", "frontier_gain_weight", "frontier_gain_radius"):
             _require(getattr(self, name) >= 0, f"decision.{name} must not be negative")
         _require(0 <= self.turn_slowdown < 1, "decision.turn_slowdown must be within [0, 1)")
         _require(0 < self.bin_fill <= 1, "decision.bin_fill must be within (0, 1]")
@@ -344,6 +350,7 @@ class DecisionConfig:
         _require(self.bridge_cost > 1.0 + self.wall_weight,
                  "decision.bridge_cost must exceed 1 + decision.wall_weight (the dearest passable cell)")
         _require(self.return_by <= self.give_up_by, "decision.return_by exceeds decision.give_up_by")
+        _require(self.return_detour >= 1, "decision.return_detour must be at least 1 (no way is shorter than planned)")
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,9 @@ Added to it, each one small mode function picked from :data:`MODES`:
 * ``approach`` / ``pickup``: drive to a seen rock, stop when ``near_sample``, pick it up
   (only when near and stopped: the simulator freezes otherwise), wait, resume;
 * ``goto``: when crawling stops finding new ground, drive a planned path (rover's own map,
-  wall margin) to a located rock no pickup took, else to the nearest frontier; ``home``: back
-  to the start at the end; ``done``.
+  wall margin) to a located rock no pickup took, else to the frontier cheapest by path cost
+  plus the known share of the ground around it (a canyon's mouth before a pocket's end); once
+  the map is swept, again to search_radius; ``home``: back to the start at the end; ``done``.
 
 Only telemetry and the rover's own map are used, never the ground truth, so the same code
 drives the real simulator. The clock is the mission clock passed in as ``now``.
@@ -393,7 +394,7 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
                 return command
         memory.enter(Mode.STOP, s.now, "braking")
         return _stop(memory, s)
-    if _time_to_go_home(s) and _plan_home(memory, s):
+    if _time_to_go_home(memory, s) and _plan_home(memory, s):
         return _travel(memory, s)
     if _stagnating(memory, s) and s.now >= memory.next_frontier_search:
         command = _seek_frontier(memory, s)
@@ -403,14 +404,25 @@ def _forward(memory: NavigationMemory, s: Situation) -> Command:
     return drive(s.config, s.telemetry.speed, steer, target_speed(s.config, s.clearance, steer))
 
 
-def _time_to_go_home(s: Situation) -> bool:
-    """Every sample aboard and just time enough left to be home by return_by (the way home
-    estimated from the straight distance, return_detour and return_speed), or past give_up_by."""
+def _time_to_go_home(memory: NavigationMemory, s: Situation) -> bool:
+    """Every sample aboard and just time enough left to be home by return_by, or past give_up_by.
+
+    The way home is the planned path's length times return_detour at return_speed, re-planned every
+    replan_interval (so counted one interval early): a fixed detour on the straight distance
+    overestimates a straight way home and underestimates a winding one."""
     cfg = s.config
     if s.now >= cfg.give_up_by:
         return True
-    distance = math.hypot(s.position[0] - s.start[0], s.position[1] - s.start[1])
-    return s.samples_left == 0 and s.now + cfg.return_detour * distance / cfg.return_speed >= cfg.return_by
+    if s.samples_left > 0 or s.now < memory.home_check_at:
+        return False
+    memory.home_check_at = s.now + cfg.replan_interval
+    cells = _path_home(memory, s, (int(s.start[0]), int(s.start[1])))
+    if cells is None:
+        return True  # no way home on the map as it is: leave now, _plan_home forgets remembered blocks
+    centres = planning.cell_centres(cells)
+    way = float(np.hypot(*np.diff(centres, axis=0).T).sum()) + math.dist(s.position, centres[0]) + math.dist(
+        centres[-1], s.start)
+    return s.now + cfg.replan_interval + cfg.return_detour * way / cfg.return_speed >= cfg.return_by
 
 
 def _stagnating(memory: NavigationMemory, s: Situation) -> bool:
@@ -557,7 +569,7 @@ def _travel(memory: NavigationMemory, s: Situation) -> Command:
     if memory.mode is Mode.GOTO and (s.now - memory.goal_since > cfg.goal_timeout
                                      or memory.goal_blocks >= cfg.goal_blocked_limit):
         return _give_up_goal(memory, s)
-    if memory.mode is Mode.GOTO and _time_to_go_home(s) and _plan_home(memory, s):
+    if memory.mode is Mode.GOTO and _time_to_go_home(memory, s) and _plan_home(memory, s):
         return _travel(memory, s)
     point, memory.path_index = planning.pursuit_point(memory.path, s.position, cfg.lookahead, memory.path_index)
     error = heading_error(s.position, s.telemetry.yaw, point)
@@ -687,9 +699,10 @@ def _weak_obstacle(memory: NavigationMemory, s: Situation, navigable: np.ndarray
 
 
 def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, goals: np.ndarray,
-                        cost: np.ndarray) -> list[tuple[int, int]] | None:
+                        cost: np.ndarray, arrival: np.ndarray | None) -> list[tuple[int, int]] | None:
     """Path to the nearest of ``goals`` within mouth_radius of the rover that touches unseen or
-    far-seen ground (``weak``, :func:`_weak_obstacle`), if it is at most twice mouth_radius long.
+    far-seen ground (``weak``, :func:`_weak_obstacle`), if it is at most twice mouth_radius long
+(nearest counting the ``arrival`` cost, :func:`_frontier_arrival`).
 
     Goals are many and the nearest by path is often just the next stretch of a canyon, so a side
     canyon's mouth passed on the way stays a leftover that grows ever farther; looked into while
@@ -697,22 +710,35 @@ def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, g
     radius = s.config.mouth_radius
     mouths = goals & planning.frontier_mask(navigable, ~weak, 1)
     mouths &= planning.disk_mask(goals.shape, [s.position], radius)
-    cells = planning.shortest_path(cost, _rover_cell(s), mouths) if mouths.any() else None
+    cells = planning.shortest_path(cost, _rover_cell(s), mouths, arrival=arrival) if mouths.any() else None
     return cells if cells is not None and len(cells) <= 2.0 * radius else None
 
 
+def _frontier_arrival(s: Situation, known: np.ndarray, weak: np.ndarray) -> np.ndarray | None:
+    """Arrival cost [m] of each exploration goal (:func:`planning.shortest_path`): frontier_gain_weight
+    times the known share of the ground around it, so of two frontiers the one opening onto more
+    unexplored ground wins unless it is that much farther (None: nearest first)."""
+    cfg = s.config
+    if cfg.frontier_gain_weight <= 0:
+        return None
+    return cfg.frontier_gain_weight * planning.known_share(known & ~weak, cfg.frontier_gain_radius)
+
+
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
-    """Plan to a located rock no pickup took, else to the nearest reachable frontier; with none
-    left, search closer, then revisit old ground while samples are missing, or plan home when none are."""
+    """Plan to a located rock no pickup took, else to the reachable frontier cheapest by path and
+    arrival cost (:func:`_frontier_arrival`); with none left, search closer (samples missing, or
+    time left before return_by), then revisit old ground while samples are missing, or plan home
+    when none are."""
     cfg = s.config
     navigable, known, cost = _planning_grids(memory, s)
     if s.samples_left > 0 and _plan_rock(memory, s, cost):
         return _travel(memory, s)
     weak = _weak_obstacle(memory, s, navigable)
     frontier = _exploration_goals(memory, s, navigable, known, weak, cost, cfg.frontier_min_cells)
-    cells = _path_to_near_mouth(s, navigable, weak, frontier, cost) if frontier.any() else None
+    arrival = _frontier_arrival(s, known, weak) if frontier.any() else None
+    cells = _path_to_near_mouth(s, navigable, weak, frontier, cost, arrival) if frontier.any() else None
     if cells is None and frontier.any():
-        cells = planning.shortest_path(cost, _rover_cell(s), frontier)
+        cells = planning.shortest_path(cost, _rover_cell(s), frontier, arrival=arrival)
     log.debug("t=%.1f frontier search at (%.1f, %.1f): %d frontier cells, %s", s.now, *s.position,
               np.count_nonzero(frontier), f"goal {cells[-1]}, {len(cells)} cells away" if cells else "none reachable")
     if cells is not None:
@@ -720,8 +746,10 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
         return _travel(memory, s)
     if s.samples_left > 0 and frontier.any() and _plan_bridge(memory, s, frontier):
         return _travel(memory, s)
-    if s.samples_left > 0 and not memory.fine_search:
-        memory.fine_search = True  # samples hide in pockets the sweep only glanced into: look closer
+    if not memory.fine_search:
+        # Samples hide in pockets the sweep only glanced into; with every sample aboard, the time
+        # left before return_by maps the wall feet from closer: either way, look closer.
+        memory.fine_search = True
         return _seek_frontier(memory, s)
     if s.samples_left > 0 and _plan_revisit(memory, s, navigable, cost):
         return _travel(memory, s)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -474,6 +475,38 @@ def test_a_side_canyon_seen_only_from_afar_is_looked_into_before_nearer_leftover
     assert west_end[0] <= 93, west_end
 
 
+MISSION_STATE = Path(__file__).parent / "data" / "unity_seed5_359s.npz"  # tests/data/planning_state.py
+
+
+def _frontier_goal_at_the_northern_canyon_mouth(config: DecisionConfig) -> tuple[int, int]:
+    """Goal of a frontier search from Unity seed 5's real state at 359 s (nearest-first order up to
+    then), the rover at the mouth of the northern canyon (x 99..119, y 128..192, never entered),
+    next to a pocket going east, one sample left (in the southern canyon)."""
+    saved = np.load(MISSION_STATE)
+    rig = Rig(config)
+    rig.state.start = tuple(saved["start"])
+    evidence = rig.state.worldmap.drive_evidence
+    evidence[..., 2], evidence[..., 0] = saved["nav"], saved["obs"]
+    memory = rig.state.navigation
+    memory.visited, memory.impassable = saved["visited"].copy(), saved["impassable"].copy()
+    memory.first_visit, memory.last_visit = saved["first_visit"].copy(), saved["last_visit"].copy()
+    memory.finished_goals = [tuple(goal) for goal in saved["finished_goals"]]
+    memory.collected = [tuple(spot) for spot in saved["collected"]]
+    rig.now = float(saved["now"])
+    memory.last_gain_time = rig.now - 2 * config.stagnation_time  # stagnating: the next frame searches
+    x, y, yaw = saved["pose"]
+    rig.step(OPEN_FIELD, dt=0.04, speed=1.0, x=x, y=y, yaw=yaw, sample_count=int(saved["samples_left"]))
+    assert rig.mode is Mode.GOTO
+    return rig.state.navigation.goal
+
+
+def test_a_canyon_mouth_passed_by_on_a_real_map_is_explored_before_the_pocket_beside_it():
+    goal = _frontier_goal_at_the_northern_canyon_mouth(CONFIG)
+    assert 110 <= goal[0] <= 126 and goal[1] >= 120, goal  # into the northern canyon
+    nearest = _frontier_goal_at_the_northern_canyon_mouth(dataclasses.replace(CONFIG, frontier_gain_weight=0.0))
+    assert nearest[0] >= 130 and nearest[1] <= 117, nearest  # the old order: the pocket east, nearer
+
+
 def _path_cells(rig: Rig) -> set[tuple[int, int]]:
     return {(int(x), int(y)) for x, y in rig.state.navigation.path}
 
@@ -525,7 +558,8 @@ def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_a
     rig = Rig()
     corridor(rig)
     rig.step(speed=1.0, x=100.0, sample_count=0)  # the start (100, 100)
-    _drove(rig, range(90, 131))
+    for lane in (97.0, 103.0, 100.0):  # swept even for the closer search
+        _drove(rig, range(90, 131), y=lane)
     for _ in range(int(CONFIG.stagnation_time / 0.5) + 3):
         command = rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0, sample_count=0)
     assert rig.mode is Mode.HOME
@@ -538,12 +572,13 @@ def test_home_when_all_samples_are_in_and_nothing_is_left_to_explore_then_done_a
     assert held.brake > 0 and held.throttle == 0 and not held.pickup
 
 
-def test_with_samples_missing_the_swept_map_is_searched_closer_instead_of_going_home():
+@pytest.mark.parametrize("samples_left", [2, 0])
+def test_a_swept_map_is_searched_closer_with_samples_missing_or_time_left_before_going_home(samples_left):
     rig = Rig()
     corridor(rig)
     _drove(rig, range(90, 131))  # along the middle, y = 100: the 11 m wide corridor counts as swept
     for i in range(int(CONFIG.stagnation_time / 0.5) + 3):
-        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=2)
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=120.0 + 0.5 * (i % 2), sample_count=samples_left)
         assert rig.mode is not Mode.HOME
     assert rig.mode is Mode.GOTO and rig.state.navigation.fine_search
     goal = rig.state.navigation.goal
@@ -711,11 +746,12 @@ def test_no_trip_to_a_rock_seen_too_rarely_or_already_picked_up(collected):
     assert rig.state.navigation.sought_rock is None and not rig.state.navigation.rock_trips
 
 
-@pytest.mark.parametrize("samples_left, home_at", [(0, 40.0 / 3.0), (2, 30.0)])
+@pytest.mark.parametrize("samples_left, home_at", [(0, 12.0), (2, 30.0)])
 def test_a_full_rover_leaves_in_time_to_be_home_by_return_by_and_any_rover_after_give_up_by(samples_left, home_at):
-    """Driving away at 1 m/s from 10 m out, 2 m/s home: t + (10 + t) / 2 >= 25 from t = 13.3 s."""
+    """Driving away at 1 m/s from 10 m out, 2 m/s home, the way home checked every 2 s and counted
+    2 s early: t + 2 + (10 + t) / 2 >= 25 from t = 12 s, so it leaves at the first check from then."""
     config = dataclasses.replace(CONFIG, return_by=25.0, return_speed=2.0, return_detour=1.0, give_up_by=30.0,
-                                 stagnation_time=100.0)
+                                 stagnation_time=100.0, replan_interval=2.0)
     rig = Rig(config)
     corridor(rig)
     rig.step(speed=1.0, x=100.0, sample_count=samples_left)
@@ -724,4 +760,28 @@ def test_a_full_rover_leaves_in_time_to_be_home_by_return_by_and_any_rover_after
         rig.step(OPEN_FIELD, speed=1.0, x=110.0 + rig.now - started, sample_count=samples_left)
         assert rig.now < 40.0
     assert rig.mode is Mode.HOME
-    assert rig.now - started == pytest.approx(home_at, abs=0.15)
+    late = config.replan_interval if samples_left == 0 else 0.0
+    assert home_at - 0.15 <= rig.now - started <= home_at + late + 0.15
+
+
+def test_a_full_rover_leaves_by_the_way_home_it_plans_not_the_straight_distance():
+    """Home at (100, 100) is 10 m north of the rover, but a wall between them leaves the way round
+    by x = 130 (about 70 m): at 2 m/s the rover must leave by return_by - 35 s - 2 s."""
+    config = dataclasses.replace(CONFIG, return_by=60.0, return_speed=2.0, return_detour=1.0, stagnation_time=100.0)
+    rig = Rig(config)
+    navigable = np.zeros((200, 200), bool)
+    navigable[97:104, 95:133] = navigable[87:94, 95:133] = True  # two 7 m corridors, y = 100 and y = 90
+    navigable[87:104, 126:133] = True  # joined at the east end
+    _paint(rig.state, navigable)
+    rig.step(speed=1.0, x=100.0, y=100.0, sample_count=0)  # the start
+    _drove(rig, range(100, 130), y=100.0)
+    _drove(rig, range(100, 130), y=90.0)
+    for i in range(60):  # to and fro at the west end of the y = 90 corridor
+        rig.step(OPEN_FIELD, dt=0.5, speed=1.0, x=100.5 + 0.5 * (i % 2), y=90.5, sample_count=0)
+        if rig.mode is not Mode.FORWARD:
+            break
+    assert rig.mode is Mode.HOME and 20.0 <= rig.now <= config.return_by - 60.0 / config.return_speed
+    assert max(y for _, y in rig.state.navigation.path) == pytest.approx(100.5, abs=1.0)
+    assert max(x for x, _ in rig.state.navigation.path) >= 126.0
+
+
