@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,6 +18,7 @@ from rover.decision import (
 from rover.perception import Perception
 from rover.protocol import Command, Telemetry
 from rover.state import RoverState
+from rover.supporting_functions import load_ground_truth
 
 CONFIG = DecisionConfig()
 SIGHTINGS = MappingConfig().rock_min_sightings  # a rock seen this often, from places apart, is located
@@ -475,36 +476,38 @@ def test_a_side_canyon_seen_only_from_afar_is_looked_into_before_nearer_leftover
     assert west_end[0] <= 93, west_end
 
 
-MISSION_STATE = Path(__file__).parent / "data" / "unity_seed5_359s.npz"  # tests/data/planning_state.py
-
-
-def _frontier_goal_at_the_northern_canyon_mouth(config: DecisionConfig) -> tuple[int, int]:
-    """Goal of a frontier search from Unity seed 5's real state at 359 s (nearest-first order up to
-    then), the rover at the mouth of the northern canyon (x 99..119, y 128..192, never entered),
-    next to a pocket going east, one sample left (in the southern canyon)."""
-    saved = np.load(MISSION_STATE)
+def _frontier_goal_by_the_northern_canyon(ground_truth: np.ndarray, config: DecisionConfig) -> tuple[int, int]:
+    """Goal of a frontier search on the Unity map as seen at Unity seed 5's pass by the northern canyon's
+    mouth (nearest-first, session 6): all of the floor and the wall faces beside it seen, except the canyon
+    beyond its mouth (x 95..122, y >= 129, 16 m away) and a 4 x 4 m nook of the eastern wall foot (x 138..141,
+    y 112..115, 12 m away); the rover at (128.6, 117.6), one sample left, the map not growing."""
+    floor = ground_truth.astype(bool)
+    seen = np.ones_like(floor)
+    seen[129:, 95:123] = False
+    seen[112:116, 138:142] = False
+    navigable = floor & seen
+    beside = cv2.dilate(navigable.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     rig = Rig(config)
-    rig.state.start = tuple(saved["start"])
     evidence = rig.state.worldmap.drive_evidence
-    evidence[..., 2], evidence[..., 0] = saved["nav"], saved["obs"]
+    evidence[..., 2], evidence[..., 0] = 20.0 * navigable, 20.0 * (~floor & beside & seen)
     memory = rig.state.navigation
-    memory.visited, memory.impassable = saved["visited"].copy(), saved["impassable"].copy()
-    memory.first_visit, memory.last_visit = saved["first_visit"].copy(), saved["last_visit"].copy()
-    memory.finished_goals = [tuple(goal) for goal in saved["finished_goals"]]
-    memory.collected = [tuple(spot) for spot in saved["collected"]]
-    rig.now = float(saved["now"])
+    shape = floor.shape
+    memory.visited, memory.impassable = np.zeros(shape, bool), np.zeros(shape, bool)
+    memory.first_visit, memory.last_visit = np.full(shape, np.inf, np.float32), np.full(shape, -np.inf, np.float32)
+    memory.gain_anchor = rig.state.worldmap.ground_cells()
+    rig.now = 360.0
     memory.last_gain_time = rig.now - 2 * config.stagnation_time  # stagnating: the next frame searches
-    x, y, yaw = saved["pose"]
-    rig.step(OPEN_FIELD, dt=0.04, speed=1.0, x=x, y=y, yaw=yaw, sample_count=int(saved["samples_left"]))
+    rig.step(OPEN_FIELD, dt=0.04, speed=1.0, x=128.6, y=117.6, yaw=52.2, sample_count=1)
     assert rig.mode is Mode.GOTO
     return rig.state.navigation.goal
 
 
-def test_a_canyon_mouth_passed_by_on_a_real_map_is_explored_before_the_pocket_beside_it():
-    goal = _frontier_goal_at_the_northern_canyon_mouth(CONFIG)
-    assert 110 <= goal[0] <= 126 and goal[1] >= 120, goal  # into the northern canyon
-    nearest = _frontier_goal_at_the_northern_canyon_mouth(dataclasses.replace(CONFIG, frontier_gain_weight=0.0))
-    assert nearest[0] >= 130 and nearest[1] <= 117, nearest  # the old order: the pocket east, nearer
+def test_a_canyon_mouth_passed_by_on_the_unity_map_is_explored_before_a_nearer_nook(ground_truth_path):
+    ground_truth = load_ground_truth(ground_truth_path)
+    goal = _frontier_goal_by_the_northern_canyon(ground_truth, CONFIG)
+    assert 110 <= goal[0] <= 126 and goal[1] >= 120, goal  # towards the canyon
+    nearest = _frontier_goal_by_the_northern_canyon(ground_truth, dataclasses.replace(CONFIG, frontier_gain_weight=0.0))
+    assert nearest[0] >= 130 and nearest[1] <= 117, nearest  # the old order: the nook, nearer
 
 
 def _path_cells(rig: Rig) -> set[tuple[int, int]]:
