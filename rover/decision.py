@@ -702,7 +702,7 @@ def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, g
                         cost: np.ndarray, arrival: np.ndarray | None) -> list[tuple[int, int]] | None:
     """Path to the nearest of ``goals`` within mouth_radius of the rover that touches unseen or
     far-seen ground (``weak``, :func:`_weak_obstacle`), if it is at most twice mouth_radius long
-(nearest counting the ``arrival`` cost, :func:`_frontier_arrival`).
+    (nearest counting the ``arrival`` cost, :func:`_frontier_arrival`).
 
     Goals are many and the nearest by path is often just the next stretch of a canyon, so a side
     canyon's mouth passed on the way stays a leftover that grows ever farther; looked into while
@@ -714,14 +714,16 @@ def _path_to_near_mouth(s: Situation, navigable: np.ndarray, weak: np.ndarray, g
     return cells if cells is not None and len(cells) <= 2.0 * radius else None
 
 
-def _frontier_arrival(s: Situation, known: np.ndarray, weak: np.ndarray) -> np.ndarray | None:
+def _frontier_arrival(s: Situation, navigable: np.ndarray, known: np.ndarray,
+                      weak: np.ndarray) -> np.ndarray | None:
     """Arrival cost [m] of each exploration goal (:func:`planning.shortest_path`): frontier_gain_weight
-    times the known share of the ground around it, so of two frontiers the one opening onto more
-    unexplored ground wins unless it is that much farther (None: nearest first)."""
+    times the known share of the ground around it (walls seen up close left out), so of two frontiers
+    the one opening onto more unexplored ground wins unless it is that much farther (None: nearest first)."""
     cfg = s.config
     if cfg.frontier_gain_weight <= 0:
         return None
-    return cfg.frontier_gain_weight * planning.known_share(known & ~weak, cfg.frontier_gain_radius)
+    seen = known & ~weak
+    return cfg.frontier_gain_weight * planning.known_share(seen, cfg.frontier_gain_radius, walls=seen & ~navigable)
 
 
 def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
@@ -735,7 +737,7 @@ def _seek_frontier(memory: NavigationMemory, s: Situation) -> Command | None:
         return _travel(memory, s)
     weak = _weak_obstacle(memory, s, navigable)
     frontier = _exploration_goals(memory, s, navigable, known, weak, cost, cfg.frontier_min_cells)
-    arrival = _frontier_arrival(s, known, weak) if frontier.any() else None
+    arrival = _frontier_arrival(s, navigable, known, weak) if frontier.any() else None
     cells = _path_to_near_mouth(s, navigable, weak, frontier, cost, arrival) if frontier.any() else None
     if cells is None and frontier.any():
         cells = planning.shortest_path(cost, _rover_cell(s), frontier, arrival=arrival)

@@ -79,14 +79,18 @@ def distance_to(mask: np.ndarray) -> np.ndarray:
     return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
-def known_share(known: np.ndarray, radius: int) -> np.ndarray:
-    """Share of each cell's (2 radius + 1)-cell square that ``known`` covers (the area outside the
-    map counts as known: nothing is to be found there); a frontier with much unknown around it
-    opens onto more unexplored ground than one at a pocket's end."""
+def known_share(known: np.ndarray, radius: int, walls: np.ndarray | None = None) -> np.ndarray:
+    """Share of each cell's (2 radius + 1)-cell square that ``known`` covers, leaving out the known
+    ``walls`` (nothing is to be found in them, so a corridor's mouth between walls is judged by the
+    ground along it) and the area outside the map; a square with nothing else counts as known. A
+    frontier with much unknown ground around it opens onto more unexplored ground than one at a
+    pocket's end."""
     side = 2 * radius + 1
-    padded = np.pad(known.astype(np.float32), radius, constant_values=1.0)
-    return cv2.boxFilter(padded, -1, (side, side), borderType=cv2.BORDER_CONSTANT)[radius:-radius or None,
-                                                                                radius:-radius or None]
+    counted = np.ones(known.shape, np.float32) if walls is None else (~walls).astype(np.float32)
+    sums = [cv2.boxFilter(np.pad(plane, radius), -1, (side, side), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)[radius:-radius or None, radius:-radius or None]
+            for plane in (counted * known, counted)]
+    return np.divide(sums[0], sums[1], out=np.ones_like(sums[0]), where=sums[1] > 0.5)
 
 
 def disk_mask(shape: tuple[int, int], points: list[tuple[float, float]], radius: float) -> np.ndarray:

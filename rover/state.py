@@ -64,7 +64,7 @@ class NavigationMemory:
     planned_at: float = -math.inf  # [s]
     home_check_at: float = -math.inf  # [s] when decision._time_to_go_home may plan the way home again
     finished_goals: list[tuple[float, float]] = field(default_factory=list)  # reached or given up
-    fine_search: bool = False  # exploring to search_radius: the coarse sweep is done but samples remain
+    fine_search: bool = False  # exploring to search_radius: the coarse sweep is done (samples remain, or time)
     revisiting: bool = False  # the current goal is old ground seen again for a missing sample, not a frontier
     # (N, 2) [m] the current path's cells in a band the map reads as wall (decision._plan_bridge);
     # None: the current goal needs no bridge

@@ -117,13 +117,21 @@ def test_arrival_costs_pick_the_goal_cheapest_to_reach_and_arrive_at():
         planning.shortest_path(cost, (2, 5), goals)
 
 
-def test_known_share_is_the_known_part_of_the_square_around_a_cell_the_map_edge_known():
+def test_known_share_is_the_known_part_of_the_square_around_a_cell_walls_and_the_map_edge_left_out():
     known = np.zeros((12, 12), bool)
     known[:, :6] = True
     share = planning.known_share(known, 2)
     assert share[6, 3] == 1.0 and share[6, 9] == 0.0 and share[6, 6] == pytest.approx(2 / 5)
-    assert share[0, 9] == pytest.approx(2 / 5)  # two of the square's five rows lie beyond the edge
+    assert share[0, 9] == 0.0 and share[0, 6] == pytest.approx(2 / 5)  # rows beyond the edge count neither way
     assert planning.known_share(known, 0)[6].tolist() == [1.0] * 6 + [0.0] * 6
+    # A corridor's mouth: known floor at its end, known walls either side, unknown ground along it.
+    walls = np.zeros((12, 12), bool)
+    walls[:, 4:6] = walls[:, 7:9] = True
+    corridor = walls.copy()
+    corridor[9:, :] = True  # the floor the rover came from, row 9 on, and the walls: all known
+    assert planning.known_share(corridor, 2)[8, 6] == pytest.approx(22 / 25)  # walls counted as known
+    assert planning.known_share(corridor, 2, walls=walls)[8, 6] == pytest.approx(2 / 5)  # only ground counted
+    assert planning.known_share(np.ones((12, 12), bool), 2, walls=np.ones((12, 12), bool))[6, 6] == 1.0
 
 
 def test_frontier_is_navigable_ground_next_to_unknown_in_big_enough_clusters():
