@@ -2,6 +2,7 @@ import dataclasses
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import pytest
 from hypothesis import given
@@ -102,3 +103,14 @@ def test_config_to_toml_round_trips_any_string_and_number(host, interval):
     config = dataclasses.replace(Config(), server=dataclasses.replace(Config().server, host=host,
                                                                       status_interval=interval))
     assert config_from_dict(tomllib.loads(config_to_toml(config))) == config
+
+
+def test_the_coverage_config_changes_only_the_reported_maps_law():
+    """benchmarks/coverage.toml (README: the far end of the mapped-against-fidelity curve) loads, and
+    leaves driving alone: only mapping's reported-map keys differ from the shipped configuration."""
+    shipped = load_config(None)
+    coverage = load_config(Path(__file__).resolve().parent.parent / "benchmarks" / "coverage.toml")
+    assert dataclasses.replace(coverage, mapping=shipped.mapping) == shipped
+    changed = {f.name for f in dataclasses.fields(shipped.mapping)
+               if getattr(shipped.mapping, f.name) != getattr(coverage.mapping, f.name)}
+    assert changed == {"obstacle_weight", "vote_range", "wall_part_share"}
