@@ -56,16 +56,17 @@ def _empty_cells() -> np.ndarray:
     return np.empty(0, np.int64)
 
 
-class _Points:
-    """A point-array field of :class:`Perception`: given, or left out to be gathered from the
-    labels and their grid when first read (the class's top-down pixels' distances or angles).
+class _Gathered:
+    """A field of :class:`Perception` that is given, or left out (None) to be gathered by
+    ``gather(perception, name)`` when first read.
 
-    The decision step counts navigable points through :meth:`Perception.nav_histogram` and never
-    reads the obstacle points, so driving does not pay for gathering some 30 000 points a frame.
-    """
+    The decision step counts navigable points through :meth:`Perception.nav_histogram`, and the map
+    counts cells from the mapping lattice (:meth:`MappedLattice.shares`), so driving pays for neither the
+    some 30 000 polar points of a frame nor its mapped points selected class by class. ``marks_given``:
+    a value assigned (not gathered) is what the map counts (:meth:`Perception.floor_shares`)."""
 
-    def __init__(self, code: int, polar: str):
-        self._code, self._polar = code, polar  # class code; "dists" or "angles" of the PixelGrid
+    def __init__(self, gather: Callable[["Perception", str], np.ndarray], marks_given: bool = False):
+        self._gather, self._marks_given = gather, marks_given
 
     def __set_name__(self, owner, name: str) -> None:
         self._name, self._slot = name, "_" + name
@@ -75,41 +76,31 @@ class _Points:
             return None  # the dataclass default: gather on first read
         value = obj.__dict__[self._slot]
         if value is None:
-            if obj.grid is None or obj.labels is None:
-                raise AttributeError(f"{self._name} was not given and there are no labels to gather it from")
-            value = getattr(obj.grid, self._polar)[obj.labels.reshape(-1) == self._code]
-            obj.__dict__[self._slot] = value
+            value = obj.__dict__[self._slot] = self._gather(obj, self._name)
         return value
 
     def __set__(self, obj, value) -> None:
         obj.__dict__[self._slot] = value
+        if self._marks_given and value is not None:
+            obj.__dict__["_points_given"] = True
 
 
-class _Mapped:
-    """A flat-index field of :class:`Perception` (nav_cells ... obs_parts): given, or left out to be
-    gathered from the frame's :class:`MappedLattice` when first read (empty without one).
+def _polar_points(code: int, polar: str) -> _Gathered:
+    """The distances or angles (``polar``, a :class:`PixelGrid` attribute) of the top-down pixels of class ``code``."""
+    def gather(perception: "Perception", name: str) -> np.ndarray:
+        if perception.grid is None or perception.labels is None:
+            raise AttributeError(f"{name} was not given and there are no labels to gather it from")
+        return getattr(perception.grid, polar)[perception.labels.reshape(-1) == code]
+    return _Gathered(gather)
 
-    The map counts a frame's points per cell from the lattice itself (:meth:`MappedLattice.shares`),
-    so driving does not pay for selecting them class by class."""
 
-    def __init__(self, code: int, quarters: bool):
-        self._code, self._quarters = code, quarters
-
-    def __set_name__(self, owner, name: str) -> None:
-        self._slot = "_" + name
-
-    def __get__(self, obj, owner=None):
-        if obj is None:
-            return None  # the dataclass default: gather on first read
-        value = obj.__dict__[self._slot]
-        if value is None:
-            lattice = obj.lattice
-            value = _empty_cells() if lattice is None else lattice.points(self._code, self._quarters)
-            obj.__dict__[self._slot] = value
-        return value
-
-    def __set__(self, obj, value) -> None:
-        obj.__dict__[self._slot] = value
+def _mapped_points(code: int, quarters: bool) -> _Gathered:
+    """The flat world cells (``quarters``: 0.5 m quarter-cells) of the mapped points of class ``code``, from the
+    frame's :class:`MappedLattice` (empty without one)."""
+    def gather(perception: "Perception", name: str) -> np.ndarray:
+        lattice = perception.lattice
+        return _empty_cells() if lattice is None else lattice.points(code, quarters)
+    return _Gathered(gather, marks_given=True)
 
 
 @dataclass
@@ -122,18 +113,18 @@ class Perception:
     """
 
     vision_image: np.ndarray  # (160, 320, 3) uint8 top-down view: obstacle, rock, navigable at 255
-    nav_dists: np.ndarray = _Points(NAVIGABLE, "dists")  # [m] navigable ground points
-    nav_angles: np.ndarray = _Points(NAVIGABLE, "angles")  # [rad]
-    obs_dists: np.ndarray = _Points(OBSTACLE, "dists")  # [m] obstacle points (in view, neither terrain nor rock)
-    obs_angles: np.ndarray = _Points(OBSTACLE, "angles")  # [rad]
+    nav_dists: np.ndarray = _polar_points(NAVIGABLE, "dists")  # [m] navigable ground points
+    nav_angles: np.ndarray = _polar_points(NAVIGABLE, "angles")  # [rad]
+    obs_dists: np.ndarray = _polar_points(OBSTACLE, "dists")  # [m] obstacle points (in view, neither terrain nor rock)
+    obs_angles: np.ndarray = _polar_points(OBSTACLE, "angles")  # [rad]
     rock_dist: float | None = None  # [m] nearest visible rock (its base on the ground)
     rock_angle: float | None = None  # [rad]
     rocks_world: list[tuple[float, float]] = field(default_factory=list)  # [m] world (x, y) of each rock seen
-    nav_cells: np.ndarray = _Mapped(NAVIGABLE, False)  # flat world cell (y·size + x) per mapped point
-    obs_cells: np.ndarray = _Mapped(OBSTACLE, False)
+    nav_cells: np.ndarray = _mapped_points(NAVIGABLE, False)  # flat world cell (y·size + x) per mapped point
+    obs_cells: np.ndarray = _mapped_points(OBSTACLE, False)
     # flat 0.5 m quarter-cell (y2·2·size + x2) per mapped point, gathered only for mapping.wall_part_share
-    nav_parts: np.ndarray = _Mapped(NAVIGABLE, True)
-    obs_parts: np.ndarray = _Mapped(OBSTACLE, True)
+    nav_parts: np.ndarray = _mapped_points(NAVIGABLE, True)
+    obs_parts: np.ndarray = _mapped_points(OBSTACLE, True)
     mapped: bool = False  # False when the frame was gated out of mapping (tilt beyond max_tilt)
     origin: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was mapped
     viewpoint: tuple[float, float] | None = None  # [m] world (x, y) of the rover when the frame was taken
@@ -143,15 +134,12 @@ class Perception:
     # from when not given, and what the map counts from when none of them was given
     lattice: "MappedLattice | None" = field(default=None, repr=False)
 
-    def __post_init__(self):
-        slots = self.__dict__
-        self._points_given = not (slots["_nav_cells"] is slots["_obs_cells"] is slots["_nav_parts"]
-                                  is slots["_obs_parts"] is None)
-
     def _counted_lattice(self, size: int) -> "MappedLattice | None":
         """The lattice the map counts from: none when point arrays were given (they are what counts)."""
         lattice = self.lattice
-        return lattice if lattice is not None and lattice.size == size and not self._points_given else None
+        if lattice is None or lattice.size != size or self.__dict__.get("_points_given", False):
+            return None
+        return lattice
 
     def floor_shares(self, size: int, quarters: bool = False) -> "FloorShares | None":
         """The cells (``quarters``: 0.5 m quarter-cells) of a ``size`` m map this frame saw, each with

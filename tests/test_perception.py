@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from rover.config import DecisionConfig, MappingConfig, PerceptionConfig
 from rover.decision import LANE_RANGE, LANE_STEP, lane_slice_count, lane_slices, ring_bin_count, ring_bins
 from rover.perception import (
-    MAP_FULL_VOTES, NAVIGABLE, OBSTACLE, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh,
+    MAP_FULL_VOTES, NAVIGABLE, OBSTACLE, FloorShares, Perceiver, Perception, Pose, WorldMap, calibrated_warp, color_thresh,
     destination_points,
     ground_to_image, image_to_ground, rover_to_world, to_polar, top_down_to_ground, world_to_rover,
 )
@@ -324,6 +324,22 @@ def test_a_walled_quarter_keeps_a_mostly_floor_cell_off_the_navigable_map():
     vetoing.add(dataclasses.replace(frame, nav_parts=np.array(quarters * 10), obs_parts=empty, origin=(2.5, 4.5)))
     assert vetoing.navigable_mask()[5, 2]
     assert np.array_equal(navigable_cells(vetoing.image()), vetoing.navigable_mask())
+
+
+def test_the_map_counts_a_frames_lattice_unless_point_arrays_are_assigned_to_it(dataset_dir):
+    """A real frame's map cells come from its mapping lattice; gathering them for a reader changes
+    nothing, and point arrays assigned after construction are what the map counts."""
+    image = load_rgb(sorted((dataset_dir / "IMG").iterdir())[0])
+    perception = Perceiver(CONFIG).perceive(image, Pose(99.67, 85.59, 56.83, 0.0002, 0.0))
+    counted = perception.floor_shares(200)
+    assert counted is not None and counted.flat.size > 50
+    gathered = FloorShares.of_points(perception.nav_cells, perception.obs_cells, 200)  # read: gathered, not given
+    assert np.array_equal(gathered.flat, counted.flat) and np.allclose(gathered.share, counted.share)
+    assert np.array_equal(perception.floor_shares(200).flat, counted.flat)
+    cell = int(counted.flat[0])
+    perception.nav_cells, perception.obs_cells = np.full(3, cell), np.full(1, cell)
+    assigned = perception.floor_shares(200)
+    assert assigned.flat.tolist() == [cell] and assigned.share.tolist() == [0.75]
 
 
 def test_quarter_cells_lie_in_their_cells_on_a_real_frame(dataset_dir):
