@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import itertools
-import os
 import sys
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ import simplejpeg
 from rover.config import load_config
 from rover.controller import Controller
 from rover.recording import read_recording
+from rover.sim.bench import recording_folders
 from rover.supporting_functions import load_ground_truth
 
 from handler import REPO, payload  # benchmarks/handler.py: the same payloads
@@ -71,16 +71,12 @@ def fingerprint(directory: Path, truth: np.ndarray) -> tuple[int, dict[str, str]
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recordings", nargs="*", type=Path, help="recording folders (default: all under "
-                        "$ROVER_RECORDINGS, ../shared/recordings by default)")
+                        "$ROVER_RECORDINGS with a robot_log.csv, ../shared/recordings by default)")
     parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "udacity")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     truth = load_ground_truth(args.data / "calibration_images" / "map_bw.png")
-    recordings = args.recordings
-    if not recordings:
-        root = Path(os.environ.get("ROVER_RECORDINGS", REPO.parent / "shared" / "recordings"))
-        recordings = sorted(p for p in root.iterdir() if (p / "IMG").is_dir())
-    for directory in [args.data / "test_dataset", *recordings]:
+    for directory in [args.data / "test_dataset", *(args.recordings or recording_folders())]:
         start = time.perf_counter()
         frames, digests = fingerprint(directory, truth)
         print(f"{directory.name}: {frames} frames")

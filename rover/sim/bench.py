@@ -61,13 +61,18 @@ def data_defaults() -> dict[str, Path]:
             "spawns_path": unity / "sample_spawn_points_xz.csv"}
 
 
+def recording_folders() -> list[Path]:
+    """Every folder of the recordings root (ROVER_RECORDINGS, else ../shared/recordings) that holds a
+    robot_log.csv, by name (case aside)."""
+    root = _data_roots()[2]
+    return sorted((p for p in root.iterdir() if (p / "robot_log.csv").is_file()),
+                  key=lambda p: p.name.lower()) if root.is_dir() else []
+
+
 def real_recordings() -> list[Path]:
-    """The real Unity recordings the benchmarks measure against by default: every folder of the recordings
-    root that holds a robot_log.csv, by name (case aside), then the Udacity test_dataset."""
-    udacity, _, root = _data_roots()
-    found = sorted((p for p in root.iterdir() if (p / "robot_log.csv").is_file()),
-                   key=lambda p: p.name.lower()) if root.is_dir() else []
-    return found + [udacity / "test_dataset"]
+    """The real Unity recordings the benchmarks measure against by default: :func:`recording_folders`,
+    then the Udacity test_dataset."""
+    return recording_folders() + [_data_roots()[0] / "test_dataset"]
 
 
 def config_hash(config: Config) -> str:
